@@ -1,0 +1,3 @@
+from .align_concat_neck import AlignConcatNeck
+
+__all__ = ['AlignConcatNeck']

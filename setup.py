@@ -1,0 +1,85 @@
+"""Build of the GaussianLSS plugin and its `ops._C` extension.
+
+The extension always gets the C++ CPU kernel. It also gets the CUDA kernels when
+``FORCE_CUDA=1``, or when torch was built with CUDA and a CUDA toolkit is found
+(``CUDA_HOME``); ``FORCE_CUDA=0`` builds CPU-only whatever is installed. GPU
+architectures come from ``TORCH_CUDA_ARCH_LIST`` (torch's own handling); when it is
+unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer cards.
+
+Torch must be importable at build time, so install with
+``pip install --no-build-isolation -e .`` into an environment that already has the pinned
+torch (``tools/bootstrap.sh`` does this).
+"""
+import glob
+import os
+import os.path as osp
+
+from setuptools import find_namespace_packages, setup
+
+ROOT = osp.dirname(osp.abspath(__file__))
+CSRC = osp.join('ops', 'csrc')
+DEFAULT_CUDA_ARCHS = '7.0;7.5;8.0;8.6;8.9;9.0+PTX'
+
+
+def _sources(*patterns):
+    found = []
+    for pattern in patterns:
+        found += sorted(glob.glob(osp.join(CSRC, pattern)))
+    return found
+
+
+def _want_cuda(torch, cuda_home):
+    force = os.environ.get('FORCE_CUDA')
+    if force is not None:
+        return force == '1'
+    return torch.version.cuda is not None and cuda_home is not None
+
+
+def make_extensions():
+    import torch
+    from torch.utils.cpp_extension import CUDA_HOME, CppExtension, CUDAExtension
+
+    sources = _sources('*.cpp', 'cpu/*.cpp', 'autograd/*.cpp')
+    extra_compile_args = {'cxx': ['-O3', '-fopenmp']}
+    define_macros = []
+    with_cuda = _want_cuda(torch, CUDA_HOME)
+    if with_cuda:
+        sources += _sources('cuda/*.cpp', 'cuda/*.cu')
+        define_macros.append(('WITH_CUDA', None))
+        extra_compile_args['nvcc'] = ['-O3', '--use_fast_math'] + \
+            os.environ.get('NVCC_FLAGS', '').split()
+        if not os.environ.get('TORCH_CUDA_ARCH_LIST') and not torch.cuda.is_available():
+            os.environ['TORCH_CUDA_ARCH_LIST'] = DEFAULT_CUDA_ARCHS
+        extension = CUDAExtension
+    else:
+        extension = CppExtension
+    print(f'[gaussianlss setup] torch {torch.__version__}, CUDA kernels: '
+          f'{"yes" if with_cuda else "no"}, CUDA_HOME={CUDA_HOME}, '
+          f'TORCH_CUDA_ARCH_LIST={os.environ.get("TORCH_CUDA_ARCH_LIST")}, '
+          f'{len(sources)} sources')
+    return [
+        extension(
+            name='ops._C',
+            sources=sources,
+            include_dirs=[osp.join(ROOT, CSRC)],
+            define_macros=define_macros,
+            extra_compile_args=extra_compile_args,
+            extra_link_args=['-fopenmp'],
+        )
+    ]
+
+
+def main():
+    from torch.utils.cpp_extension import BuildExtension
+    setup(
+        packages=find_namespace_packages(
+            include=['ops', 'ops.*', 'projects.GaussianLSS.gaussianlss',
+                     'projects.GaussianLSS.gaussianlss.*'],
+            exclude=['ops.csrc*']),
+        ext_modules=make_extensions(),
+        cmdclass={'build_ext': BuildExtension.with_options(use_ninja=True)},
+    )
+
+
+if __name__ == '__main__':
+    main()
