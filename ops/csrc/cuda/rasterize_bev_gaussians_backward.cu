@@ -1,0 +1,310 @@
+// Backward of the Gaussian BEV splatting op on CUDA.
+//
+// The binning of the forward is rebuilt (it is deterministic, so the tile lists and the list
+// positions in n_contrib agree), then one block per (sample, tile, channel chunk) walks each
+// pixel's list in reverse from n_contrib - 1 down to 0, 3DGS style:
+//   T_i = T_{i+1} / (1 - a_i)                         (starting from final_T)
+//   dL/df_i  = a_i T_i gout
+//   dL/da_i  = T_i (f_i . gout) - (S_i . gout) / (1 - a_i),   S_i = sum_{j after i} f_j a_j T_j
+// ("sum" blend: T_i = 1, dL/df_i = a_i gout, dL/da_i = f_i . gout). dL/da_i is linear in the
+// channels, so every chunk block pushes its partial dL/da_i through the rest of the chain:
+//   unclamped (o g <= 0.99): dL/do = dL/da g,  dL/dpower = dL/da o g,
+//   power = -0.5 (A dx^2 + 2 B dx dy + Cc dy^2), d = p - mu,
+//   dL/dA = -0.5 dx^2 dL/dpower, dL/dB = -dx dy dL/dpower, dL/dCc = -0.5 dy^2 dL/dpower,
+//   dL/dmu = (A dx + B dy, B dx + Cc dy) dL/dpower.
+// Per Gaussian and warp the 32 pixel contributions are summed with shuffles, then one atomic
+// per value goes to global memory. A last per-Gaussian kernel maps dL/d(A, B, Cc) to
+// dL/d(s_xx, s_xy, s_yy). CUDA runtime only.
+#include "rasterize_bev_gaussians_common.cuh"
+
+namespace gaussian_lss {
+namespace cuda {
+namespace detail {
+namespace {
+
+constexpr int kThreads = 256;
+
+template <typename T, int CH, bool kAlphaBlend>
+__global__ void __launch_bounds__(kBlockSize)
+    render_backward_kernel(RenderParams<T> p, const T* __restrict__ grad_out,
+                           const T* __restrict__ final_T, const int32_t* __restrict__ n_contrib,
+                           T* __restrict__ grad_means, T* __restrict__ grad_conic,
+                           T* __restrict__ grad_features, T* __restrict__ grad_opacities) {
+  static_assert(sizeof(SharedBatch<T, CH>) + sizeof(int) <= 48 * 1024,
+                "static shared memory over 48 KiB");
+  __shared__ SharedBatch<T, CH> sh;
+  __shared__ int s_max_last;
+
+  const BlockTile bt = block_tile(p);
+  const bool inside = bt.px < p.width && bt.py < p.height;
+  const T pcx = static_cast<T>(bt.px) + T(0.5);
+  const T pcy = static_cast<T>(bt.py) + T(0.5);
+  const int2 range = p.ranges[bt.tile_global];
+  const int list_len = range.y - range.x;
+  const int64_t c0 = static_cast<int64_t>(bt.chunk) * CH;
+  const int nc = static_cast<int>(p.channels - c0 < CH ? p.channels - c0 : CH);
+  const int lane = static_cast<int>(threadIdx.x) & 31;
+
+  const int64_t hw = static_cast<int64_t>(p.height) * p.width;
+  const int64_t pix = static_cast<int64_t>(bt.py) * p.width + bt.px;
+  int last = 0;
+  T trans = T(1);  // transmittance after the Gaussian visited last (in reverse)
+  T gout[CH];
+  T acc_s[CH];     // S: what the Gaussians after the current one composited
+#pragma unroll
+  for (int k = 0; k < CH; ++k) {
+    gout[k] = T(0);
+    acc_s[k] = T(0);
+  }
+  if (inside) {
+    last = n_contrib[bt.sample * hw + pix];
+    // Guards against a foreign n_contrib (e.g. from another backend): never read past the list.
+    last = last < 0 ? 0 : (last > list_len ? list_len : last);
+    if constexpr (kAlphaBlend) trans = final_T[bt.sample * hw + pix];
+    const int64_t g_base = (bt.sample * p.channels + c0) * hw + pix;
+#pragma unroll
+    for (int k = 0; k < CH; ++k) {
+      if (k < nc) gout[k] = grad_out[g_base + k * hw];
+    }
+  }
+
+  if (threadIdx.x == 0) s_max_last = 0;
+  __syncthreads();
+  if (last > 0) atomicMax(&s_max_last, last);
+  __syncthreads();
+  const int max_last = s_max_last;
+
+  for (int end = max_last; end > 0; end -= kBlockSize) {
+    const int count = end < kBlockSize ? end : kBlockSize;
+    __syncthreads();  // the previous batch is no longer read
+    // Slot s holds list position end - 1 - s, so slots run in reverse compositing order.
+    const int top = range.x + end - 1;
+    sh.load(p, count, [top](int s) { return top - s; }, c0, nc);
+
+    for (int j = 0; j < count; ++j) {
+      const int pos = end - 1 - j;
+      // Uniform control flow up to the shuffles: every lane of the warp reaches them.
+      bool active = pos < last;
+      PixelAlpha<T> pa{};
+      if (active) {
+        pa = pixel_alpha(pcx, pcy, sh.mx[j], sh.my[j], sh.a[j], sh.b[j], sh.c[j], sh.o[j],
+                         sh.r[j]);
+        active = pa.hit;
+      }
+      T w = T(0);  // a_i T_i: the weight of f_i in this pixel
+      T g_mx = T(0), g_my = T(0), g_a = T(0), g_b = T(0), g_c = T(0), g_o = T(0);
+      if (active) {
+        const T* f = &sh.f[j * CH];
+        T dot_f = T(0);
+#pragma unroll
+        for (int k = 0; k < CH; ++k) dot_f += f[k] * gout[k];
+        T dl_da;
+        if constexpr (kAlphaBlend) {
+          const T one_minus = sub_rn(T(1), pa.alpha);
+          const T t_i = trans / one_minus;
+          T dot_s = T(0);
+#pragma unroll
+          for (int k = 0; k < CH; ++k) dot_s += acc_s[k] * gout[k];
+          w = pa.alpha * t_i;
+          dl_da = t_i * dot_f - dot_s / one_minus;
+#pragma unroll
+          for (int k = 0; k < CH; ++k) acc_s[k] += f[k] * w;
+          trans = t_i;
+        } else {
+          w = pa.alpha;
+          dl_da = dot_f;
+        }
+        if (!pa.clamped) {
+          g_o = dl_da * pa.g;
+          const T dl_dpow = dl_da * pa.alpha;  // dL/da * o * g
+          const T dx = pa.dx;
+          const T dy = pa.dy;
+          g_a = T(-0.5) * dl_dpow * dx * dx;
+          g_b = -dl_dpow * dx * dy;
+          g_c = T(-0.5) * dl_dpow * dy * dy;
+          g_mx = dl_dpow * (sh.a[j] * dx + sh.b[j] * dy);
+          g_my = dl_dpow * (sh.b[j] * dx + sh.c[j] * dy);
+        }
+      }
+      if (!__any_sync(0xffffffffu, active)) continue;  // warp-uniform
+
+      // Lane k ends up holding the warp's sum for channel k, lanes 0-5 those of the scalars,
+      // so each warp issues at most two atomic instructions per Gaussian.
+      T mine_f = T(0);
+#pragma unroll
+      for (int k = 0; k < CH; ++k) {
+        if (k < nc) {  // uniform
+          const T v = warp_allsum(w * gout[k]);
+          if (lane == k) mine_f = v;
+        }
+      }
+      const T s0 = warp_allsum(g_mx);
+      const T s1 = warp_allsum(g_my);
+      const T s2 = warp_allsum(g_a);
+      const T s3 = warp_allsum(g_b);
+      const T s4 = warp_allsum(g_c);
+      const T s5 = warp_allsum(g_o);
+      const int64_t gid = sh.id[j];
+      if (lane < nc) atomicAdd(&grad_features[gid * p.channels + c0 + lane], mine_f);
+      switch (lane) {
+        case 0: atomicAdd(&grad_means[2 * gid + 0], s0); break;
+        case 1: atomicAdd(&grad_means[2 * gid + 1], s1); break;
+        case 2: atomicAdd(&grad_conic[3 * gid + 0], s2); break;
+        case 3: atomicAdd(&grad_conic[3 * gid + 1], s3); break;
+        case 4: atomicAdd(&grad_conic[3 * gid + 2], s4); break;
+        case 5: atomicAdd(&grad_opacities[gid], s5); break;
+        default: break;
+      }
+    }
+  }
+}
+
+// dL/d(s_xx, s_xy, s_yy) from dL/d(A, B, Cc), with (A, B, Cc) = (s_yy, -s_xy, s_xx) / det:
+//   dL/ds_xx = -(gA s_yy^2 - gB s_xy s_yy + gC s_xy^2) / det^2
+//   dL/ds_yy = -(gA s_xy^2 - gB s_xy s_xx + gC s_xx^2) / det^2
+//   dL/ds_xy = (2 gA s_xy s_yy - gB (s_xx s_yy + s_xy^2) + 2 gC s_xx s_xy) / det^2
+// (s_xy is one parameter in both off-diagonal entries; invalid Gaussians get zeros).
+template <typename T>
+__global__ void conic_to_cov_kernel(int64_t n, const T* __restrict__ means,
+                                    const T* __restrict__ covs,
+                                    const T* __restrict__ opacities,
+                                    const T* __restrict__ grad_conic,
+                                    T* __restrict__ grad_covs) {
+  const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  const T sxx = covs[3 * i + 0];
+  const T sxy = covs[3 * i + 1];
+  const T syy = covs[3 * i + 2];
+  Geometry<T> geo;
+  if (!gaussian_geometry(means[2 * i + 0], means[2 * i + 1], sxx, sxy, syy, opacities[i],
+                         &geo)) {
+    grad_covs[3 * i + 0] = T(0);
+    grad_covs[3 * i + 1] = T(0);
+    grad_covs[3 * i + 2] = T(0);
+    return;
+  }
+  const T ga = grad_conic[3 * i + 0];
+  const T gb = grad_conic[3 * i + 1];
+  const T gc = grad_conic[3 * i + 2];
+  const T inv_det2 = T(1) / (geo.det * geo.det);
+  grad_covs[3 * i + 0] = -(ga * syy * syy - gb * sxy * syy + gc * sxy * sxy) * inv_det2;
+  grad_covs[3 * i + 1] =
+      (T(2) * ga * sxy * syy - gb * (sxx * syy + sxy * sxy) + T(2) * gc * sxx * sxy) * inv_det2;
+  grad_covs[3 * i + 2] = -(ga * sxy * sxy - gb * sxy * sxx + gc * sxx * sxx) * inv_det2;
+}
+
+template <typename T, int CH, bool kAlphaBlend>
+Result launch_backward(const RenderParams<T>& p, int64_t num_blocks, const BackwardArgs<T>& a,
+                       T* grad_conic, cudaStream_t stream) {
+  render_backward_kernel<T, CH, kAlphaBlend>
+      <<<static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream>>>(
+          p, a.grad_out, a.final_T, a.n_contrib, a.grad_means, grad_conic, a.grad_features,
+          a.grad_opacities);
+  GLSS_LAUNCH_CHECK("render_backward_kernel launch");
+  return Result{};
+}
+
+template <typename T, bool kAlphaBlend>
+Result dispatch_backward(int width_ch, const RenderParams<T>& p, int64_t num_blocks,
+                         const BackwardArgs<T>& a, T* grad_conic, cudaStream_t stream) {
+  switch (width_ch) {
+    case 1:
+      return launch_backward<T, 1, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+    case 4:
+      return launch_backward<T, 4, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+    case 16:
+      return launch_backward<T, 16, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+    case 32:
+      if constexpr (ChunkWidths<T>::kMax >= 32) {
+        return launch_backward<T, 32, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+      }
+      break;
+    default:
+      break;
+  }
+  return failure(Status::kBadArgument, "no kernel for this channel chunk width");
+}
+
+template <typename T>
+Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
+                     ScratchAllocator scratch, cudaStream_t stream) {
+  GLSS_RESULT_TRY(check_inputs(in));
+  const int64_t n = in.num_gaussians;
+  if (n == 0) return Result{};  // every gradient is empty
+  if (a.grad_means == nullptr || a.grad_covs == nullptr || a.grad_opacities == nullptr ||
+      (in.channels > 0 && a.grad_features == nullptr)) {
+    return failure(Status::kBadArgument, "null gradient output");
+  }
+  GLSS_CUDA_TRY(cudaMemsetAsync(a.grad_means, 0, sizeof(T) * 2 * n, stream),
+                "cudaMemsetAsync(grad_means)");
+  GLSS_CUDA_TRY(cudaMemsetAsync(a.grad_covs, 0, sizeof(T) * 3 * n, stream),
+                "cudaMemsetAsync(grad_covs)");
+  GLSS_CUDA_TRY(cudaMemsetAsync(a.grad_opacities, 0, sizeof(T) * n, stream),
+                "cudaMemsetAsync(grad_opacities)");
+  if (in.channels > 0) {
+    GLSS_CUDA_TRY(cudaMemsetAsync(a.grad_features, 0, sizeof(T) * n * in.channels, stream),
+                  "cudaMemsetAsync(grad_features)");
+  }
+  const int64_t num_pixels = in.batch_size * in.height * in.width;
+  if (num_pixels == 0) return Result{};
+  if ((a.grad_out == nullptr && in.channels > 0) || a.final_T == nullptr ||
+      a.n_contrib == nullptr) {
+    return failure(Status::kBadArgument, "null grad_out / final_T / n_contrib");
+  }
+
+  Binning<T> bins;
+  GLSS_RESULT_TRY(bin_gaussians(in, scratch, stream, &bins));
+  if (bins.num_pairs == 0) return Result{};  // no Gaussian reaches any pixel
+
+  T* grad_conic = nullptr;
+  GLSS_RESULT_TRY(take(scratch, static_cast<std::size_t>(3 * n), &grad_conic, "grad conic"));
+  GLSS_CUDA_TRY(cudaMemsetAsync(grad_conic, 0, sizeof(T) * 3 * n, stream),
+                "cudaMemsetAsync(grad conic)");
+
+  const int width_ch = chunk_width<T>(in.channels);
+  const int64_t chunks = in.channels > 0 ? (in.channels + width_ch - 1) / width_ch : 1;
+  const int64_t tiles_per_sample = static_cast<int64_t>(bins.tiles_x) * bins.tiles_y;
+  const int64_t num_blocks = in.batch_size * tiles_per_sample * chunks;
+  if (num_blocks >= (int64_t{1} << 31)) return failure(Status::kTooLarge, "grid too large");
+
+  RenderParams<T> p;
+  p.ranges = bins.ranges;
+  p.point_list = bins.point_list;
+  p.means = in.means;
+  p.conic = bins.conic;
+  p.opacities = in.opacities;
+  p.radius = bins.radius;
+  p.features = in.features;
+  p.channels = in.channels;
+  p.tiles_per_sample = tiles_per_sample;
+  p.height = static_cast<int>(in.height);
+  p.width = static_cast<int>(in.width);
+  p.tiles_x = bins.tiles_x;
+  p.num_chunks = static_cast<int>(chunks);
+  if (in.blend == Blend::kAlpha) {
+    GLSS_RESULT_TRY(dispatch_backward<T, true>(width_ch, p, num_blocks, a, grad_conic, stream));
+  } else {
+    GLSS_RESULT_TRY(dispatch_backward<T, false>(width_ch, p, num_blocks, a, grad_conic, stream));
+  }
+
+  conic_to_cov_kernel<T><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+      n, in.means, in.covs, in.opacities, grad_conic, a.grad_covs);
+  GLSS_LAUNCH_CHECK("conic_to_cov_kernel launch");
+  return Result{};
+}
+
+}  // namespace
+}  // namespace detail
+
+Result rasterize_backward(const GaussianInputs<float>& in, const BackwardArgs<float>& args,
+                          ScratchAllocator scratch, cudaStream_t stream) {
+  return detail::backward_impl(in, args, scratch, stream);
+}
+
+Result rasterize_backward(const GaussianInputs<double>& in, const BackwardArgs<double>& args,
+                          ScratchAllocator scratch, cudaStream_t stream) {
+  return detail::backward_impl(in, args, scratch, stream);
+}
+
+}  // namespace cuda
+}  // namespace gaussian_lss
