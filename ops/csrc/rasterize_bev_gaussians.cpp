@@ -11,6 +11,7 @@
 //             ("alpha" blend; all ones for "sum");
 //   n_contrib (B, H, W) int32: how far the pixel's traversal went, as a position in the
 //             backend's own traversal order. Only the same backend's backward reads it.
+#include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/library.h>
 
 #include "rasterize_bev_gaussians.h"
@@ -26,3 +27,29 @@ TORCH_LIBRARY(gaussian_lss, m) {
       "Tensor n_contrib, int batch_size, int height, int width, str blend) "
       "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)");
 }
+
+namespace gaussian_lss {
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> rasterize_bev_gaussians_forward(
+    const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
+    const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t batch_size,
+    int64_t height, int64_t width, c10::string_view blend) {
+  static auto op = c10::Dispatcher::singleton()
+                       .findSchemaOrThrow("gaussian_lss::rasterize_bev_gaussians_forward", "")
+                       .typed<decltype(rasterize_bev_gaussians_forward)>();
+  return op.call(means, covs, features, opacities, batch_ids, batch_size, height, width, blend);
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_bev_gaussians_backward(
+    const at::Tensor& grad_out, const at::Tensor& means, const at::Tensor& covs,
+    const at::Tensor& features, const at::Tensor& opacities, const at::Tensor& batch_ids,
+    const at::Tensor& final_T, const at::Tensor& n_contrib, int64_t batch_size, int64_t height,
+    int64_t width, c10::string_view blend) {
+  static auto op = c10::Dispatcher::singleton()
+                       .findSchemaOrThrow("gaussian_lss::rasterize_bev_gaussians_backward", "")
+                       .typed<decltype(rasterize_bev_gaussians_backward)>();
+  return op.call(grad_out, means, covs, features, opacities, batch_ids, final_T, n_contrib,
+                 batch_size, height, width, blend);
+}
+
+}  // namespace gaussian_lss

@@ -1,0 +1,14 @@
+"""Gaussian BEV splatting op of GaussianLSS.
+
+``from ops import rasterize_bev_gaussians`` works without the compiled extension ``ops._C``;
+the first call then raises an error that names the build command (see
+:mod:`ops._extension`). :func:`rasterize_bev_gaussians_reference` is the pure-PyTorch twin.
+"""
+from ._extension import has_cuda_kernels, has_ops
+from .rasterize import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
+from .reference import rasterize_bev_gaussians_reference
+
+__all__ = [
+    'rasterize_bev_gaussians', 'rasterize_bev_gaussians_with_state',
+    'rasterize_bev_gaussians_reference', 'has_ops', 'has_cuda_kernels'
+]

@@ -1,0 +1,265 @@
+// Shared pieces of the CPU forward and backward kernels: per-Gaussian preprocessing, the
+// conservative "where can alpha >= 1/255 be" filter, and the tile binning.
+//
+// Traversal order of this backend: pixels are grouped in kTile x kTile tiles per sample; a
+// tile's list holds the Gaussians whose (filtered) footprint touches it, in the sample's
+// traversal order (descending opacity, ties by lower index for "alpha"; index order for
+// "sum"). n_contrib[b, y, x] = 1 + (position in its tile's list of the last Gaussian that
+// was composited at that pixel), 0 when none was.
+//
+// Everything here is deterministic and independent of the number of threads: the binning
+// writes to precomputed offsets, and the backward reduces per-(tile, Gaussian) partial
+// gradients in a fixed order.
+#pragma once
+
+#include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <vector>
+
+#include "../rasterize_bev_gaussians.h"
+
+namespace gaussian_lss {
+namespace cpu {
+
+constexpr int kTile = 16;  // tile edge in pixels (a 16x16x128 float accumulator is 128 KiB)
+
+// One preprocessed Gaussian, in the kernel dtype except for the filter terms (double).
+template <typename scalar_t>
+struct Splat {
+  scalar_t mx, my;       // mean, pixels
+  scalar_t A, B, Cc;     // conic (inverse covariance)
+  scalar_t o;            // opacity
+  double qcut;           // alpha >= 1/255 implies d^T conic d <= qcut (with a safety margin)
+  double dA, dB, dC;     // conic in double, for the row filter
+  int32_t c0, c1, r0, r1;  // inclusive pixel box: exact footprint ∩ cut-ellipse box ∩ grid
+  int32_t batch;
+};
+
+// Columns (or rows) whose centre p = i + 0.5 satisfies |p - m| <= rad exactly as the kernels
+// and the reference evaluate it in scalar_t; clipped to [0, n - 1]. Empty: lo > hi.
+template <typename scalar_t>
+inline void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, int32_t& hi) {
+  const double lo_d = std::ceil(static_cast<double>(m) - rad - 0.5) - 1.0;
+  const double hi_d = std::floor(static_cast<double>(m) + rad - 0.5) + 1.0;
+  if (!(hi_d >= 0.0) || !(lo_d <= static_cast<double>(n - 1))) {
+    lo = 1;
+    hi = 0;
+    return;
+  }
+  lo = static_cast<int32_t>(std::max(lo_d, 0.0));
+  hi = static_cast<int32_t>(std::min(hi_d, static_cast<double>(n - 1)));
+  auto inside = [&](int32_t i) {
+    return std::abs(static_cast<scalar_t>(i) + static_cast<scalar_t>(0.5) - m) <= rad;
+  };
+  while (lo <= hi && !inside(lo)) ++lo;
+  while (hi >= lo && !inside(hi)) --hi;
+}
+
+// Intersects [lo, hi] (pixel indices) with the pixels whose centre offset x = i + 0.5 - m
+// lies in [xlo, xhi] (a conservative real interval).
+inline void clip_by_interval(double m, double xlo, double xhi, int32_t& lo, int32_t& hi) {
+  const double a = std::ceil(m + xlo - 0.5);
+  const double b = std::floor(m + xhi - 0.5);
+  if (a > lo) lo = a > hi ? hi + 1 : static_cast<int32_t>(a);
+  if (b < hi) hi = b < lo ? lo - 1 : static_cast<int32_t>(b);
+}
+
+// Preprocesses Gaussian i. Returns false when it can contribute nowhere (invalid covariance
+// or non-finite input, opacity too small for any alpha >= 1/255, footprint off the grid).
+template <typename scalar_t>
+inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar_t* opac,
+                       const int64_t* bids, int64_t i, int64_t H, int64_t W,
+                       Splat<scalar_t>& s) {
+  const scalar_t mx = means[2 * i], my = means[2 * i + 1];
+  const scalar_t sxx = covs[3 * i], sxy = covs[3 * i + 1], syy = covs[3 * i + 2];
+  const scalar_t o = opac[i];
+  if (!(std::isfinite(mx) && std::isfinite(my) && std::isfinite(sxx) && std::isfinite(sxy) &&
+        std::isfinite(syy) && std::isfinite(o)))
+    return false;
+  const scalar_t det = sxx * syy - sxy * sxy;
+  if (!(sxx > 0 && syy > 0 && det > 0)) return false;
+  if (!(o > 0)) return false;  // alpha <= o * g <= 0 < 1/255 everywhere
+  s.mx = mx;
+  s.my = my;
+  s.A = syy / det;
+  s.B = -sxy / det;
+  s.Cc = sxx / det;
+  s.o = o;
+  s.batch = static_cast<int32_t>(bids[i]);
+
+  // Footprint box, exactly as specified (radius an integer number of pixels).
+  const scalar_t half = static_cast<scalar_t>(0.5);
+  const scalar_t dd = sxx - syy;
+  const scalar_t lam =
+      half * (sxx + syy) + std::sqrt(static_cast<scalar_t>(0.25) * (dd * dd) + sxy * sxy);
+  const scalar_t radius = std::ceil(static_cast<scalar_t>(kFootprintSigmas) * std::sqrt(lam));
+  footprint_range<scalar_t>(mx, radius, W, s.c0, s.c1);
+  footprint_range<scalar_t>(my, radius, H, s.r0, s.r1);
+  if (s.c0 > s.c1 || s.r0 > s.r1) return false;
+
+  // alpha = min(0.99, o g) >= 1/255 needs g >= 1/(255 o), i.e. q = d^T conic d <= 2 ln(255 o).
+  // The filter uses that bound widened by more than the rounding error of q in scalar_t
+  // (|err| <~ 4 eps (|A| dx^2 + 2|B dx dy| + |Cc| dy^2) <= 8 eps kappa q, kappa the condition
+  // number), so it never drops a pixel that the exact per-pixel test would keep.
+  const double q = 2.0 * std::log(255.0 * static_cast<double>(o));
+  const double eps = std::numeric_limits<scalar_t>::epsilon();
+  const double lmax = lam;
+  const double lmin = static_cast<double>(det) / std::max(lmax, 1e-300);
+  const double kappa = lmax / std::max(lmin, 1e-300);
+  const double qcut = q + std::abs(q) * 8.0 * eps * (1.0 + 2.0 * kappa) + 1e-3 * (1.0 + std::abs(q));
+  if (!(qcut > 0)) return false;
+  s.qcut = qcut;
+  s.dA = s.A;
+  s.dB = s.B;
+  s.dC = s.Cc;
+  const double cdet = s.dA * s.dC - s.dB * s.dB;
+  if (cdet > 0 && std::isfinite(cdet)) {
+    // Extent of the ellipse d^T conic d <= qcut: |dx| <= sqrt(qcut (conic^-1)_xx).
+    const double ex = std::sqrt(qcut * s.dC / cdet) * (1.0 + 1e-6) + 1e-6;
+    const double ey = std::sqrt(qcut * s.dA / cdet) * (1.0 + 1e-6) + 1e-6;
+    clip_by_interval(mx, -ex, ex, s.c0, s.c1);
+    clip_by_interval(my, -ey, ey, s.r0, s.r1);
+    if (s.c0 > s.c1 || s.r0 > s.r1) return false;
+  }
+  return true;
+}
+
+// Columns of row offset dy (= row centre - mean) that can pass the 1/255 cut, intersected
+// into [lo, hi].
+template <typename scalar_t>
+inline void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int32_t& hi) {
+  // A x^2 + 2 B dy x + (Cc dy^2 - qcut) <= 0.
+  const double y = dy;
+  const double by = s.dB * y;
+  const double disc = by * by - s.dA * (s.dC * y * y - s.qcut);
+  if (!(disc >= 0)) {
+    hi = lo - 1;
+    return;
+  }
+  const double r = std::sqrt(disc);
+  const double pad = 1e-6 * (1.0 + std::abs(by) + r) / s.dA + 1e-6;
+  clip_by_interval(s.mx, (-by - r) / s.dA - pad, (-by + r) / s.dA + pad, lo, hi);
+}
+
+// Tile binning of the preprocessed Gaussians.
+struct Binning {
+  int64_t tiles_x = 0, tiles_y = 0, num_tiles = 0;
+  std::vector<int64_t> order;        // kept Gaussian indices in traversal order
+  std::vector<int64_t> entry_begin;  // per order position: first entry (size order + 1)
+  std::vector<int32_t> entry_tile;   // per entry: tile id b * tiles_y * tiles_x + ty * tiles_x + tx
+  std::vector<int32_t> entry_gauss;  // per entry: Gaussian index
+  std::vector<int64_t> tile_begin;   // per tile: offset into tile_entries (size num_tiles + 1)
+  std::vector<int32_t> tile_entries; // per tile, its entries (entry ids) in traversal order
+};
+
+// Visits the tiles touched by s's filtered footprint, band of tile rows by band.
+template <typename scalar_t, typename F>
+inline void for_each_tile(const Splat<scalar_t>& s, int64_t tiles_x, F&& f) {
+  const int32_t ty0 = s.r0 / kTile, ty1 = s.r1 / kTile;
+  for (int32_t ty = ty0; ty <= ty1; ++ty) {
+    const int32_t ra = std::max(s.r0, ty * kTile), rb = std::min(s.r1, ty * kTile + kTile - 1);
+    int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;
+    for (int32_t r = ra; r <= rb; ++r) {
+      const scalar_t dy = static_cast<scalar_t>(r) + static_cast<scalar_t>(0.5) - s.my;
+      int32_t lo = s.c0, hi = s.c1;
+      row_columns(s, dy, lo, hi);
+      if (lo <= hi) {
+        cmin = std::min(cmin, lo);
+        cmax = std::max(cmax, hi);
+      }
+    }
+    if (cmax < 0) continue;
+    for (int32_t tx = cmin / kTile; tx <= cmax / kTile; ++tx) f(ty * tiles_x + tx);
+  }
+  (void)tiles_x;
+}
+
+template <typename scalar_t>
+void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector<uint8_t>& keep,
+                   int64_t B, int64_t H, int64_t W, bool sort_by_opacity, Binning& bn) {
+  const int64_t N = static_cast<int64_t>(splats.size());
+  bn.tiles_x = (W + kTile - 1) / kTile;
+  bn.tiles_y = (H + kTile - 1) / kTile;
+  const int64_t per_image = bn.tiles_x * bn.tiles_y;
+  bn.num_tiles = B * per_image;
+
+  bn.order.clear();
+  for (int64_t i = 0; i < N; ++i)
+    if (keep[i]) bn.order.push_back(i);
+  // (batch asc, opacity desc, index asc): a total order, so std::sort is deterministic and
+  // equal to a stable sort on -opacity within each sample.
+  if (sort_by_opacity) {
+    std::sort(bn.order.begin(), bn.order.end(), [&](int64_t a, int64_t b) {
+      const auto& sa = splats[a];
+      const auto& sb = splats[b];
+      if (sa.batch != sb.batch) return sa.batch < sb.batch;
+      if (sa.o != sb.o) return sa.o > sb.o;
+      return a < b;
+    });
+  } else {
+    std::stable_sort(bn.order.begin(), bn.order.end(), [&](int64_t a, int64_t b) {
+      return splats[a].batch < splats[b].batch;
+    });
+  }
+  const int64_t M = static_cast<int64_t>(bn.order.size());
+  std::vector<int64_t> counts(M);
+  at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
+    for (int64_t k = b0; k < b1; ++k) {
+      int64_t c = 0;
+      for_each_tile(splats[bn.order[k]], bn.tiles_x, [&](int64_t) { ++c; });
+      counts[k] = c;
+    }
+  });
+  bn.entry_begin.assign(M + 1, 0);
+  for (int64_t k = 0; k < M; ++k) bn.entry_begin[k + 1] = bn.entry_begin[k] + counts[k];
+  const int64_t E = bn.entry_begin[M];
+  TORCH_CHECK(E < std::numeric_limits<int32_t>::max(),
+              "rasterize_bev_gaussians: too many (tile, Gaussian) pairs: ", E);
+  bn.entry_tile.resize(E);
+  bn.entry_gauss.resize(E);
+  at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
+    for (int64_t k = b0; k < b1; ++k) {
+      const auto& s = splats[bn.order[k]];
+      int64_t e = bn.entry_begin[k];
+      const int32_t base = static_cast<int32_t>(s.batch * per_image);
+      const int32_t gi = static_cast<int32_t>(bn.order[k]);
+      for_each_tile(s, bn.tiles_x, [&](int64_t t) {
+        bn.entry_gauss[e] = gi;
+        bn.entry_tile[e++] = base + static_cast<int32_t>(t);
+      });
+    }
+  });
+  bn.tile_begin.assign(bn.num_tiles + 1, 0);
+  for (int64_t e = 0; e < E; ++e) ++bn.tile_begin[bn.entry_tile[e] + 1];
+  for (int64_t t = 0; t < bn.num_tiles; ++t) bn.tile_begin[t + 1] += bn.tile_begin[t];
+  bn.tile_entries.resize(E);
+  std::vector<int64_t> fill(bn.tile_begin.begin(), bn.tile_begin.end() - 1);
+  // Entries are in traversal order, so each tile list comes out in traversal order.
+  for (int64_t e = 0; e < E; ++e)
+    bn.tile_entries[fill[bn.entry_tile[e]]++] = static_cast<int32_t>(e);
+}
+
+// Runs worker(tile) for every tile on the intra-op threads, handing tiles out dynamically
+// (tiles differ a lot in work). make_worker() builds one worker (with its scratch buffers)
+// per thread. Results do not depend on which thread ran which tile.
+template <typename MakeWorker>
+inline void parallel_tiles(int64_t num_tiles, MakeWorker&& make_worker) {
+  std::atomic<int64_t> next{0};
+  const int64_t workers =
+      std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), num_tiles));
+  at::parallel_for(0, workers, 1, [&](int64_t w0, int64_t w1) {
+    for (int64_t w = w0; w < w1; ++w) {
+      auto worker = make_worker();
+      for (int64_t t = next.fetch_add(1); t < num_tiles; t = next.fetch_add(1)) worker(t);
+    }
+  });
+}
+
+}  // namespace cpu
+}  // namespace gaussian_lss

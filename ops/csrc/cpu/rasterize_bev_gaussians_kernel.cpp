@@ -1,0 +1,639 @@
+// CPU kernels of gaussian_lss::rasterize_bev_gaussians_{forward,backward}.
+//
+// Both passes work tile by tile (kTile x kTile pixels of one sample) on the intra-op threads:
+//   forward:  for each Gaussian of the tile's list, in traversal order, and each pixel of its
+//             filtered footprint inside the tile: alpha, the 1/255 cut, the T < 1e-4 stop,
+//             and acc[pixel, :] += w f (a pixel-major accumulator that stays in L2), then one
+//             transposed write into (B, C, H, W).
+//   backward: the tile's grad_out is gathered pixel-major (by its strides); the list is
+//             walked in reverse from final_T (T_i = T_{i+1} / (1 - a_i)) keeping the scalar
+//             s = S_i . grad_out per pixel, so each contribution costs one C-long dot product
+//             and one C-long axpy. Gradients go to a private slot per (tile, Gaussian) entry
+//             and are reduced per Gaussian in entry order: no atomics, no races, and the same
+//             bits whatever the thread count.
+// The hot per-tile functions are compiled for AVX-512, AVX2 and baseline x86-64 and chosen at
+// run time. The build passes -ffp-contract=off so that alpha is evaluated the same way here,
+// in the backward and in the PyTorch reference (the cut and stop decisions agree bit for bit).
+#include <ATen/ATen.h>
+#include <torch/library.h>
+
+#include <cstring>
+#include <string>
+
+#include "rasterize_bev_gaussians_cpu.h"
+
+namespace gaussian_lss {
+namespace cpu {
+namespace {
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define GLSS_X86_DISPATCH 1
+#define GLSS_INLINE inline __attribute__((always_inline))
+#else
+#define GLSS_INLINE inline
+#endif
+
+template <typename T>
+GLSS_INLINE void axpy(T* __restrict y, const T* __restrict x, T a, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
+}
+
+// Dot product with a fixed number of partial sums (vectorisable without reassociation, and
+// the summation order is fixed, so results are reproducible).
+template <typename T>
+GLSS_INLINE T dot(const T* __restrict x, const T* __restrict y, int64_t n) {
+  constexpr int kLanes = 64 / sizeof(T) * 2;
+  T part[kLanes] = {};
+  int64_t i = 0;
+  for (; i + kLanes <= n; i += kLanes)
+    for (int j = 0; j < kLanes; ++j) part[j] += x[i + j] * y[i + j];
+  T tail = 0;
+  for (; i < n; ++i) tail += x[i] * y[i];
+  for (int w = kLanes / 2; w >= 1; w /= 2)
+    for (int j = 0; j < w; ++j) part[j] += part[j + w];
+  return part[0] + tail;
+}
+
+// d = pixel centre - mean; the spec's power and alpha in the spec's evaluation order.
+template <typename scalar_t>
+GLSS_INLINE scalar_t gaussian_power(const Splat<scalar_t>& s, scalar_t dx, scalar_t dy) {
+  return static_cast<scalar_t>(-0.5) *
+         (s.A * dx * dx + static_cast<scalar_t>(2) * s.B * dx * dy + s.Cc * dy * dy);
+}
+
+struct TileGeom {
+  int64_t b, y0, x0, th, tw;
+};
+
+inline TileGeom tile_geom(const Binning& bn, int64_t tile, int64_t H, int64_t W) {
+  const int64_t per_image = bn.tiles_x * bn.tiles_y;
+  TileGeom g;
+  g.b = tile / per_image;
+  const int64_t t = tile % per_image;
+  g.y0 = (t / bn.tiles_x) * kTile;
+  g.x0 = (t % bn.tiles_x) * kTile;
+  g.th = std::min<int64_t>(kTile, H - g.y0);
+  g.tw = std::min<int64_t>(kTile, W - g.x0);
+  return g;
+}
+
+// ------------------------------------------------------------------------------------------
+// Forward
+
+template <typename scalar_t>
+struct FwdCtx {
+  const Splat<scalar_t>* splats;
+  const Binning* bn;
+  const scalar_t* feats;
+  int64_t C, H, W;
+  scalar_t* out;
+  scalar_t* final_T;
+  int32_t* n_contrib;
+};
+
+template <typename scalar_t>
+struct FwdScratch {
+  std::vector<scalar_t> acc, T;
+  std::vector<uint8_t> done;
+  std::vector<int32_t> last;
+  explicit FwdScratch(int64_t C)
+      : acc(kTile * kTile * C), T(kTile * kTile), done(kTile * kTile), last(kTile * kTile) {}
+};
+
+template <typename scalar_t, bool kAlpha>
+GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
+                                   FwdScratch<scalar_t>& sc) {
+  const Binning& bn = *ctx.bn;
+  const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
+  const TileGeom g = tile_geom(bn, tile, H, W);
+  constexpr int64_t P = kTile * kTile;
+  scalar_t* __restrict acc = sc.acc.data();
+  scalar_t* __restrict T = sc.T.data();
+  uint8_t* __restrict done = sc.done.data();
+  int32_t* __restrict last = sc.last.data();
+  std::fill(acc, acc + P * C, scalar_t(0));
+  std::fill(T, T + P, scalar_t(1));
+  std::fill(done, done + P, uint8_t(0));
+  std::fill(last, last + P, int32_t(0));
+
+  const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
+  const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
+  const scalar_t kMinT = static_cast<scalar_t>(kMinTransmittance);
+  const scalar_t half = static_cast<scalar_t>(0.5);
+  int64_t remaining = g.th * g.tw;
+  const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
+  for (int64_t k = lb; k < le; ++k) {
+    if (kAlpha && remaining == 0) break;
+    const int32_t gi = bn.entry_gauss[bn.tile_entries[k]];
+    const Splat<scalar_t>& s = ctx.splats[gi];
+    const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
+    const int32_t pos1 = static_cast<int32_t>(k - lb + 1);
+    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    for (int32_t r = ra; r <= rb; ++r) {
+      const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
+      int32_t lo = std::max<int32_t>(s.c0, g.x0);
+      int32_t hi = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+      row_columns(s, dy, lo, hi);
+      const int64_t prow = (r - g.y0) * kTile - g.x0;
+      for (int32_t c = lo; c <= hi; ++c) {
+        const int64_t p = prow + c;
+        if (kAlpha && done[p]) continue;
+        const scalar_t dx = static_cast<scalar_t>(c) + half - s.mx;
+        const scalar_t og = s.o * std::exp(gaussian_power(s, dx, dy));
+        const scalar_t alpha = og < kMax ? og : kMax;
+        if (alpha < kMin) continue;
+        scalar_t w;
+        if (kAlpha) {
+          const scalar_t test_T = T[p] * (scalar_t(1) - alpha);
+          if (test_T < kMinT) {
+            done[p] = 1;
+            --remaining;
+            continue;
+          }
+          w = alpha * T[p];
+          T[p] = test_T;
+        } else {
+          w = alpha;
+        }
+        axpy(acc + p * C, f, w, C);
+        last[p] = pos1;
+      }
+    }
+  }
+
+  // Transposed write-out of the tile (every pixel of the tile is written, zeros included).
+  const int64_t HW = H * W;
+  for (int64_t ch = 0; ch < C; ++ch) {
+    scalar_t* __restrict o = ctx.out + (g.b * C + ch) * HW + g.y0 * W + g.x0;
+    for (int64_t ly = 0; ly < g.th; ++ly)
+      for (int64_t lx = 0; lx < g.tw; ++lx) o[ly * W + lx] = acc[(ly * kTile + lx) * C + ch];
+  }
+  for (int64_t ly = 0; ly < g.th; ++ly) {
+    const int64_t base = g.b * HW + (g.y0 + ly) * W + g.x0;
+    for (int64_t lx = 0; lx < g.tw; ++lx) {
+      ctx.final_T[base + lx] = kAlpha ? T[ly * kTile + lx] : scalar_t(1);
+      ctx.n_contrib[base + lx] = last[ly * kTile + lx];
+    }
+  }
+}
+
+// ------------------------------------------------------------------------------------------
+// Backward
+
+constexpr int kScalarGrads = 6;  // d/d(mu_x, mu_y, A, B, Cc, o), accumulated in double
+
+template <typename scalar_t>
+struct BwdCtx {
+  const Splat<scalar_t>* splats;
+  const Binning* bn;
+  const scalar_t* feats;
+  int64_t C, H, W;
+  const scalar_t* grad_out;
+  int64_t gs0, gs1, gs2, gs3;  // grad_out strides
+  const scalar_t* final_T;
+  const int32_t* n_contrib;
+  scalar_t* part_f;   // (E, C)
+  double* part_s;     // (E, kScalarGrads)
+  uint8_t* touched;   // (E,)
+};
+
+template <typename scalar_t>
+struct BwdScratch {
+  std::vector<scalar_t> G, T, S, pf;
+  std::vector<int32_t> nc;
+  explicit BwdScratch(int64_t C)
+      : G(kTile * kTile * C), T(kTile * kTile), S(kTile * kTile), pf(C), nc(kTile * kTile) {}
+};
+
+template <typename scalar_t, bool kAlpha>
+GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
+                                    BwdScratch<scalar_t>& sc) {
+  const Binning& bn = *ctx.bn;
+  const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
+  const TileGeom g = tile_geom(bn, tile, H, W);
+  const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
+  if (lb == le) return;
+  constexpr int64_t P = kTile * kTile;
+  scalar_t* __restrict G = sc.G.data();
+  scalar_t* __restrict T = sc.T.data();
+  scalar_t* __restrict S = sc.S.data();
+  scalar_t* __restrict pf = sc.pf.data();
+  int32_t* __restrict nc = sc.nc.data();
+  std::fill(nc, nc + P, int32_t(0));
+
+  int32_t kmax = 0;
+  const int64_t HW = H * W;
+  for (int64_t ly = 0; ly < g.th; ++ly) {
+    const int64_t base = g.b * HW + (g.y0 + ly) * W + g.x0;
+    for (int64_t lx = 0; lx < g.tw; ++lx) {
+      const int64_t p = ly * kTile + lx;
+      T[p] = ctx.final_T[base + lx];
+      S[p] = scalar_t(0);
+      nc[p] = ctx.n_contrib[base + lx];
+      kmax = std::max(kmax, nc[p]);
+    }
+  }
+  for (int64_t k = lb + kmax; k < le; ++k) ctx.touched[bn.tile_entries[k]] = 0;
+  if (kmax == 0) return;
+  kmax = std::min<int32_t>(kmax, static_cast<int32_t>(le - lb));
+  // Gather grad_out pixel-major (by strides: it may be expanded or non-contiguous).
+  for (int64_t ch = 0; ch < C; ++ch) {
+    const scalar_t* __restrict src = ctx.grad_out + g.b * ctx.gs0 + ch * ctx.gs1 +
+                                     g.y0 * ctx.gs2 + g.x0 * ctx.gs3;
+    for (int64_t ly = 0; ly < g.th; ++ly)
+      for (int64_t lx = 0; lx < g.tw; ++lx)
+        G[(ly * kTile + lx) * C + ch] = src[ly * ctx.gs2 + lx * ctx.gs3];
+  }
+
+  const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
+  const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
+  const scalar_t half = static_cast<scalar_t>(0.5);
+  for (int64_t k = lb + kmax - 1; k >= lb; --k) {
+    const int32_t e = bn.tile_entries[k];
+    const int32_t gi = bn.entry_gauss[e];
+    const Splat<scalar_t>& s = ctx.splats[gi];
+    const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
+    const int32_t pos = static_cast<int32_t>(k - lb);
+    bool any = false;
+    double gmx = 0, gmy = 0, gA = 0, gB = 0, gC = 0, go = 0;
+    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    for (int32_t r = ra; r <= rb; ++r) {
+      const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
+      int32_t lo = std::max<int32_t>(s.c0, g.x0);
+      int32_t hi = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+      row_columns(s, dy, lo, hi);
+      const int64_t prow = (r - g.y0) * kTile - g.x0;
+      for (int32_t c = lo; c <= hi; ++c) {
+        const int64_t p = prow + c;
+        if (pos >= nc[p]) continue;
+        const scalar_t dx = static_cast<scalar_t>(c) + half - s.mx;
+        const scalar_t gval = std::exp(gaussian_power(s, dx, dy));
+        const scalar_t og = s.o * gval;
+        const scalar_t alpha = og < kMax ? og : kMax;
+        if (alpha < kMin) continue;
+        if (!any) {
+          std::fill(pf, pf + C, scalar_t(0));
+          any = true;
+        }
+        const scalar_t* __restrict gp = G + p * C;
+        const scalar_t fg = dot(f, gp, C);
+        scalar_t w, ga;
+        if (kAlpha) {
+          const scalar_t one_minus = scalar_t(1) - alpha;
+          const scalar_t Ti = T[p] / one_minus;  // T before this Gaussian
+          T[p] = Ti;
+          w = alpha * Ti;
+          ga = Ti * fg - S[p] / one_minus;
+          S[p] += fg * w;
+        } else {
+          w = alpha;
+          ga = fg;
+        }
+        axpy(pf, gp, w, C);
+        if (!(og > kMax)) {  // at the clamp alpha is constant: no gradient to o or g
+          go += static_cast<double>(ga) * gval;
+          const double gp_pow = static_cast<double>(ga) * s.o * gval;  // dL/dpower
+          const double ddx = dx, ddy = dy;
+          gmx += gp_pow * (s.dA * ddx + s.dB * ddy);
+          gmy += gp_pow * (s.dB * ddx + s.dC * ddy);
+          gA += gp_pow * (-0.5 * ddx * ddx);
+          gB += gp_pow * (-ddx * ddy);
+          gC += gp_pow * (-0.5 * ddy * ddy);
+        }
+      }
+    }
+    ctx.touched[e] = any ? 1 : 0;
+    if (any) {
+      std::memcpy(ctx.part_f + static_cast<int64_t>(e) * C, pf, sizeof(scalar_t) * C);
+      double* ps = ctx.part_s + static_cast<int64_t>(e) * kScalarGrads;
+      ps[0] = gmx;
+      ps[1] = gmy;
+      ps[2] = gA;
+      ps[3] = gB;
+      ps[4] = gC;
+      ps[5] = go;
+    }
+  }
+}
+
+// ------------------------------------------------------------------------------------------
+// ISA variants of the per-tile functions and the run-time choice between them.
+
+template <typename scalar_t, bool kAlpha>
+void forward_tile_base(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
+  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+template <typename scalar_t, bool kAlpha>
+void backward_tile_base(const BwdCtx<scalar_t>& c, int64_t t, BwdScratch<scalar_t>& s) {
+  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+#ifdef GLSS_X86_DISPATCH
+#define GLSS_AVX2 __attribute__((target("avx2,fma")))
+#define GLSS_AVX512 __attribute__((target("avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")))
+template <typename scalar_t, bool kAlpha>
+GLSS_AVX2 void forward_tile_avx2(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
+  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+template <typename scalar_t, bool kAlpha>
+GLSS_AVX512 void forward_tile_avx512(const FwdCtx<scalar_t>& c, int64_t t,
+                                     FwdScratch<scalar_t>& s) {
+  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+template <typename scalar_t, bool kAlpha>
+GLSS_AVX2 void backward_tile_avx2(const BwdCtx<scalar_t>& c, int64_t t,
+                                  BwdScratch<scalar_t>& s) {
+  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+template <typename scalar_t, bool kAlpha>
+GLSS_AVX512 void backward_tile_avx512(const BwdCtx<scalar_t>& c, int64_t t,
+                                      BwdScratch<scalar_t>& s) {
+  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+}
+#endif
+
+enum class Isa { kBase, kAvx2, kAvx512 };
+
+Isa detect_isa() {
+#ifdef GLSS_X86_DISPATCH
+  static const Isa isa = [] {
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+        __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq"))
+      return Isa::kAvx512;
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::kAvx2;
+    return Isa::kBase;
+  }();
+  return isa;
+#else
+  return Isa::kBase;
+#endif
+}
+
+template <typename scalar_t, bool kAlpha>
+auto forward_tile_fn() -> void (*)(const FwdCtx<scalar_t>&, int64_t, FwdScratch<scalar_t>&) {
+#ifdef GLSS_X86_DISPATCH
+  switch (detect_isa()) {
+    case Isa::kAvx512: return &forward_tile_avx512<scalar_t, kAlpha>;
+    case Isa::kAvx2: return &forward_tile_avx2<scalar_t, kAlpha>;
+    default: break;
+  }
+#endif
+  return &forward_tile_base<scalar_t, kAlpha>;
+}
+
+template <typename scalar_t, bool kAlpha>
+auto backward_tile_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch<scalar_t>&) {
+#ifdef GLSS_X86_DISPATCH
+  switch (detect_isa()) {
+    case Isa::kAvx512: return &backward_tile_avx512<scalar_t, kAlpha>;
+    case Isa::kAvx2: return &backward_tile_avx2<scalar_t, kAlpha>;
+    default: break;
+  }
+#endif
+  return &backward_tile_base<scalar_t, kAlpha>;
+}
+
+// ------------------------------------------------------------------------------------------
+// Checks, preprocessing, and the two ops.
+
+bool parse_blend(c10::string_view blend) {
+  TORCH_CHECK(blend == "alpha" || blend == "sum",
+              "rasterize_bev_gaussians: blend must be \"alpha\" or \"sum\", got \"",
+              std::string(blend), "\"");
+  return blend == "alpha";
+}
+
+void check_inputs(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
+                  const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
+                  int64_t H, int64_t W) {
+  const char* op = "rasterize_bev_gaussians (CPU)";
+  TORCH_CHECK(features.dim() == 2 && features.size(1) >= 1, op,
+              ": features must be (N, C) with C >= 1, got ", features.sizes());
+  const int64_t N = features.size(0);
+  TORCH_CHECK(means.dim() == 2 && means.size(0) == N && means.size(1) == 2, op,
+              ": means must be (N, 2) = (", N, ", 2), got ", means.sizes());
+  TORCH_CHECK(covs.dim() == 2 && covs.size(0) == N && covs.size(1) == 3, op,
+              ": covs must be (N, 3) = (", N, ", 3), got ", covs.sizes());
+  TORCH_CHECK(opacities.dim() == 1 && opacities.size(0) == N, op, ": opacities must be (N,) = (",
+              N, ",), got ", opacities.sizes());
+  TORCH_CHECK(batch_ids.dim() == 1 && batch_ids.size(0) == N, op, ": batch_ids must be (N,) = (",
+              N, ",), got ", batch_ids.sizes());
+  const auto dt = features.scalar_type();
+  TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, op,
+              ": features must be float32 or float64, got ", dt);
+  TORCH_CHECK(means.scalar_type() == dt && covs.scalar_type() == dt &&
+                  opacities.scalar_type() == dt,
+              op, ": means, covs, opacities and features must share one dtype, got ",
+              means.scalar_type(), ", ", covs.scalar_type(), ", ", opacities.scalar_type(), ", ",
+              dt);
+  TORCH_CHECK(batch_ids.scalar_type() == at::kLong, op, ": batch_ids must be int64, got ",
+              batch_ids.scalar_type());
+  for (const at::Tensor* t : {&means, &covs, &features, &opacities, &batch_ids})
+    TORCH_CHECK(t->device().is_cpu(), op, ": all tensors must be on the CPU, got ", t->device());
+  TORCH_CHECK(B >= 1 && H >= 1 && W >= 1, op,
+              ": batch_size, height and width must be >= 1, got ", B, ", ", H, ", ", W);
+  TORCH_CHECK(B * ((H + kTile - 1) / kTile) * ((W + kTile - 1) / kTile) <
+                  std::numeric_limits<int32_t>::max(),
+              op, ": output too large");
+}
+
+void check_batch_ids(const int64_t* bids, int64_t N, int64_t B) {
+  int64_t bad = -1;
+  for (int64_t i = 0; i < N; ++i)
+    if (bids[i] < 0 || bids[i] >= B) {
+      bad = i;
+      break;
+    }
+  TORCH_CHECK(bad < 0, "rasterize_bev_gaussians (CPU): batch_ids must lie in [0, batch_size = ",
+              B, "), got batch_ids[", bad, "] = ", bad >= 0 ? bids[bad] : 0);
+}
+
+template <typename scalar_t>
+void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& opacities,
+             const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W, bool alpha,
+             std::vector<Splat<scalar_t>>& splats, Binning& bn) {
+  const int64_t N = means.size(0);
+  splats.resize(N);
+  std::vector<uint8_t> keep(N);
+  const scalar_t* m = means.data_ptr<scalar_t>();
+  const scalar_t* cv = covs.data_ptr<scalar_t>();
+  const scalar_t* op = opacities.data_ptr<scalar_t>();
+  const int64_t* bid = batch_ids.data_ptr<int64_t>();
+  at::parallel_for(0, N, 512, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i)
+      keep[i] = preprocess<scalar_t>(m, cv, op, bid, i, H, W, splats[i]) ? 1 : 0;
+  });
+  bin_gaussians(splats, keep, B, H, W, alpha, bn);
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
+    const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
+    const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
+    int64_t height, int64_t width, c10::string_view blend) {
+  const bool alpha = parse_blend(blend);
+  check_inputs(means_in, covs_in, features_in, opacities_in, batch_ids_in, batch_size, height,
+               width);
+  const auto means = means_in.contiguous(), covs = covs_in.contiguous();
+  const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
+  const auto batch_ids = batch_ids_in.contiguous();
+  const int64_t N = features.size(0), C = features.size(1);
+  const auto fopts = features.options();
+  if (N == 0) {
+    return {at::zeros({batch_size, C, height, width}, fopts),
+            at::ones({batch_size, height, width}, fopts),
+            at::zeros({batch_size, height, width}, fopts.dtype(at::kInt))};
+  }
+  check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
+  auto out = at::empty({batch_size, C, height, width}, fopts);
+  auto final_T = at::empty({batch_size, height, width}, fopts);
+  auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
+  AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
+    std::vector<Splat<scalar_t>> splats;
+    Binning bn;
+    prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
+                      splats, bn);
+    FwdCtx<scalar_t> ctx{splats.data(),
+                         &bn,
+                         features.data_ptr<scalar_t>(),
+                         C,
+                         height,
+                         width,
+                         out.data_ptr<scalar_t>(),
+                         final_T.data_ptr<scalar_t>(),
+                         n_contrib.data_ptr<int32_t>()};
+    const auto fn = alpha ? forward_tile_fn<scalar_t, true>() : forward_tile_fn<scalar_t, false>();
+    parallel_tiles(bn.num_tiles, [&] {
+      return [&ctx, fn, sc = std::make_shared<FwdScratch<scalar_t>>(C)](int64_t t) {
+        fn(ctx, t, *sc);
+      };
+    });
+  });
+  return {out, final_T, n_contrib};
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
+    const at::Tensor& grad_out, const at::Tensor& means_in, const at::Tensor& covs_in,
+    const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
+    const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
+    int64_t height, int64_t width, c10::string_view blend) {
+  const bool alpha = parse_blend(blend);
+  check_inputs(means_in, covs_in, features_in, opacities_in, batch_ids_in, batch_size, height,
+               width);
+  const char* op = "rasterize_bev_gaussians_backward (CPU)";
+  const int64_t N = features_in.size(0), C = features_in.size(1);
+  TORCH_CHECK(grad_out.dim() == 4 && grad_out.size(0) == batch_size && grad_out.size(1) == C &&
+                  grad_out.size(2) == height && grad_out.size(3) == width,
+              op, ": grad_out must be (", batch_size, ", ", C, ", ", height, ", ", width,
+              "), got ", grad_out.sizes());
+  TORCH_CHECK(grad_out.scalar_type() == features_in.scalar_type() && grad_out.device().is_cpu(),
+              op, ": grad_out must be a CPU tensor of dtype ", features_in.scalar_type());
+  TORCH_CHECK(final_T_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
+                  final_T_in.scalar_type() == features_in.scalar_type(),
+              op, ": final_T must be (B, H, W) of the input dtype, got ", final_T_in.sizes(), " ",
+              final_T_in.scalar_type());
+  TORCH_CHECK(n_contrib_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
+                  n_contrib_in.scalar_type() == at::kInt,
+              op, ": n_contrib must be (B, H, W) int32, got ", n_contrib_in.sizes(), " ",
+              n_contrib_in.scalar_type());
+  const auto means = means_in.contiguous(), covs = covs_in.contiguous();
+  const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
+  const auto batch_ids = batch_ids_in.contiguous();
+  const auto final_T = final_T_in.contiguous();
+  const auto n_contrib = n_contrib_in.contiguous();
+  const auto fopts = features.options();
+  auto grad_means = at::empty({N, 2}, fopts);
+  auto grad_covs = at::empty({N, 3}, fopts);
+  auto grad_features = at::empty({N, C}, fopts);
+  auto grad_opac = at::empty({N}, fopts);
+  if (N == 0) return {grad_means, grad_covs, grad_features, grad_opac};
+  check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
+
+  AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_backward_cpu", [&] {
+    std::vector<Splat<scalar_t>> splats;
+    Binning bn;
+    prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
+                      splats, bn);
+    const int64_t E = static_cast<int64_t>(bn.entry_gauss.size());
+    std::vector<scalar_t> part_f(E * C);
+    std::vector<double> part_s(E * kScalarGrads);
+    std::vector<uint8_t> touched(E, 0);
+    BwdCtx<scalar_t> ctx{splats.data(),
+                         &bn,
+                         features.data_ptr<scalar_t>(),
+                         C,
+                         height,
+                         width,
+                         grad_out.data_ptr<scalar_t>(),
+                         grad_out.stride(0),
+                         grad_out.stride(1),
+                         grad_out.stride(2),
+                         grad_out.stride(3),
+                         final_T.data_ptr<scalar_t>(),
+                         n_contrib.data_ptr<int32_t>(),
+                         part_f.data(),
+                         part_s.data(),
+                         touched.data()};
+    const auto fn =
+        alpha ? backward_tile_fn<scalar_t, true>() : backward_tile_fn<scalar_t, false>();
+    parallel_tiles(bn.num_tiles, [&] {
+      return [&ctx, fn, sc = std::make_shared<BwdScratch<scalar_t>>(C)](int64_t t) {
+        fn(ctx, t, *sc);
+      };
+    });
+
+    // Fixed-order reduction of the per-entry partials, one Gaussian per iteration.
+    std::vector<int64_t> pos_of(N, -1);
+    for (int64_t k = 0; k < static_cast<int64_t>(bn.order.size()); ++k) pos_of[bn.order[k]] = k;
+    const scalar_t* cv = covs.data_ptr<scalar_t>();
+    scalar_t* gm = grad_means.data_ptr<scalar_t>();
+    scalar_t* gc = grad_covs.data_ptr<scalar_t>();
+    scalar_t* gf = grad_features.data_ptr<scalar_t>();
+    scalar_t* go = grad_opac.data_ptr<scalar_t>();
+    at::parallel_for(0, N, 64, [&](int64_t i0, int64_t i1) {
+      for (int64_t i = i0; i < i1; ++i) {
+        scalar_t* gfi = gf + i * C;
+        std::fill(gfi, gfi + C, scalar_t(0));
+        double acc[kScalarGrads] = {0, 0, 0, 0, 0, 0};
+        const int64_t k = pos_of[i];
+        if (k >= 0) {
+          for (int64_t e = bn.entry_begin[k]; e < bn.entry_begin[k + 1]; ++e) {
+            if (!touched[e]) continue;
+            axpy(gfi, part_f.data() + e * C, scalar_t(1), C);
+            for (int j = 0; j < kScalarGrads; ++j) acc[j] += part_s[e * kScalarGrads + j];
+          }
+        }
+        gm[2 * i] = static_cast<scalar_t>(acc[0]);
+        gm[2 * i + 1] = static_cast<scalar_t>(acc[1]);
+        go[i] = static_cast<scalar_t>(acc[5]);
+        if (k < 0) {
+          gc[3 * i] = gc[3 * i + 1] = gc[3 * i + 2] = scalar_t(0);
+          continue;
+        }
+        // Conic (A, B, Cc) = (s_yy, -s_xy, s_xx) / det, det = s_xx s_yy - s_xy^2.
+        const double sxx = cv[3 * i], sxy = cv[3 * i + 1], syy = cv[3 * i + 2];
+        const double inv = 1.0 / (sxx * syy - sxy * sxy), inv2 = inv * inv;
+        const double gA = acc[2], gB = acc[3], gC = acc[4];
+        gc[3 * i] = static_cast<scalar_t>(-gA * syy * syy * inv2 + gB * sxy * syy * inv2 +
+                                          gC * (inv - sxx * syy * inv2));
+        gc[3 * i + 1] = static_cast<scalar_t>(2.0 * gA * syy * sxy * inv2 -
+                                              gB * (inv + 2.0 * sxy * sxy * inv2) +
+                                              2.0 * gC * sxx * sxy * inv2);
+        gc[3 * i + 2] = static_cast<scalar_t>(gA * (inv - sxx * syy * inv2) +
+                                              gB * sxy * sxx * inv2 - gC * sxx * sxx * inv2);
+      }
+    });
+  });
+  return {grad_means, grad_covs, grad_features, grad_opac};
+}
+
+}  // namespace
+
+TORCH_LIBRARY_IMPL(gaussian_lss, CPU, m) {
+  m.impl("rasterize_bev_gaussians_forward", TORCH_FN(forward_cpu));
+  m.impl("rasterize_bev_gaussians_backward", TORCH_FN(backward_cpu));
+}
+
+}  // namespace cpu
+}  // namespace gaussian_lss

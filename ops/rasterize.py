@@ -1,0 +1,131 @@
+"""Differentiable splatting of 2D Gaussians onto a BEV grid (``ops.rasterize_bev_gaussians``)."""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ._extension import ensure_loaded
+
+__all__ = ['rasterize_bev_gaussians', 'rasterize_bev_gaussians_with_state']
+
+_BLENDS = ('alpha', 'sum')
+
+
+def _check_inputs(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
+                  batch_ids: Tensor, batch_size: int, height: int, width: int,
+                  blend: str) -> None:
+    for name, t in (('means', means), ('covs', covs), ('features', features),
+                    ('opacities', opacities), ('batch_ids', batch_ids)):
+        if not isinstance(t, Tensor):
+            raise TypeError(f'{name} must be a torch.Tensor, got {type(t).__name__}')
+    for name, v in (('batch_size', batch_size), ('height', height), ('width', width)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f'{name} must be an int >= 1, got {v!r}')
+    if blend not in _BLENDS:
+        raise ValueError(f'blend must be one of {_BLENDS}, got {blend!r}')
+    if features.dim() != 2 or features.shape[1] < 1:
+        raise ValueError(f'features must have shape (N, C) with C >= 1, got '
+                         f'{tuple(features.shape)}')
+    n = features.shape[0]
+    for name, t, shape in (('means', means, (n, 2)), ('covs', covs, (n, 3)),
+                           ('opacities', opacities, (n,)), ('batch_ids', batch_ids, (n,))):
+        if tuple(t.shape) != shape:
+            raise ValueError(f'{name} must have shape {shape} (N = {n} from features), got '
+                             f'{tuple(t.shape)}')
+    if features.dtype not in (torch.float32, torch.float64):
+        raise TypeError(f'features must be float32 or float64, got {features.dtype}')
+    for name, t in (('means', means), ('covs', covs), ('opacities', opacities)):
+        if t.dtype != features.dtype:
+            raise TypeError(f'{name} must have the dtype of features ({features.dtype}), got '
+                            f'{t.dtype}')
+    if batch_ids.dtype != torch.int64:
+        raise TypeError(f'batch_ids must be int64, got {batch_ids.dtype}')
+    for name, t in (('means', means), ('covs', covs), ('opacities', opacities),
+                    ('batch_ids', batch_ids)):
+        if t.device != features.device:
+            raise ValueError(f'{name} must be on the device of features ({features.device}), '
+                             f'got {t.device}')
+    if n > 0:
+        lo, hi = int(batch_ids.min()), int(batch_ids.max())
+        if lo < 0 or hi >= batch_size:
+            raise ValueError(f'batch_ids must lie in [0, batch_size = {batch_size}), got values '
+                             f'in [{lo}, {hi}]')
+
+
+def rasterize_bev_gaussians_with_state(
+        means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor, batch_ids: Tensor,
+        batch_size: int, height: int, width: int,
+        blend: str = 'alpha') -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`rasterize_bev_gaussians` that also returns the op's per-pixel state.
+
+    Returns:
+        ``(out, final_T, n_contrib)``: the (B, C, H, W) image; (B, H, W) transmittance left
+        after the last composited Gaussian (ones for ``"sum"``); (B, H, W) int32 traversal
+        position of the last composited Gaussian, private to the backend that produced it.
+    """
+    _check_inputs(means, covs, features, opacities, batch_ids, batch_size, height, width, blend)
+    ensure_loaded()
+    return torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
+        means, covs, features, opacities, batch_ids, batch_size, height, width, blend)
+
+
+def rasterize_bev_gaussians(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
+                            batch_ids: Tensor, batch_size: int, height: int, width: int,
+                            blend: str = 'alpha') -> Tensor:
+    r"""Splats 2D Gaussians with features onto a batch of BEV grids (differentiable).
+
+    Gaussian :math:`i` has mean :math:`\mu_i` and covariance
+    :math:`\Sigma_i = [[s_{xx}, s_{xy}], [s_{xy}, s_{yy}]]` in BEV pixel units, with x the
+    column and y the row: pixel ``(r, c)`` covers :math:`[c, c+1) \times [r, r+1)`, so its
+    centre is :math:`p = (c + 0.5, r + 0.5)`.
+
+    .. note::
+        **Weights.** With :math:`d = p - \mu_i` and the conic
+        :math:`\Sigma_i^{-1} = (A, B, C)`,
+
+        .. math::
+            g_i(p) = \exp\!\big(-\tfrac12 (A d_x^2 + 2 B d_x d_y + C d_y^2)\big), \qquad
+            \alpha_i(p) = \min(0.99,\ o_i\, g_i(p)).
+
+        :math:`i` reaches only pixels with :math:`|p - \mu_i|_\infty \le
+        \lceil 3\sqrt{\lambda_{\max}(\Sigma_i)}\rceil` and is skipped where
+        :math:`\alpha_i < 1/255`. A Gaussian with a non-finite input or a covariance that is
+        not positive definite contributes nothing (and gets zero gradient).
+
+    .. note::
+        **Blending.** ``"alpha"`` composites each sample's Gaussians front to back in order
+        of descending opacity (ties: lower index first), as 3D Gaussian splatting does:
+
+        .. math::
+            \text{out}(p) = \sum_i f_i\, \alpha_i\, T_i, \qquad T_1 = 1,\
+            T_{i+1} = T_i (1 - \alpha_i),
+
+        stopping before the first Gaussian that would make :math:`T < 10^{-4}`. ``"sum"`` is
+        :math:`\text{out}(p) = \sum_i f_i\, \alpha_i` (order-free, no stop).
+
+    .. note::
+        **Gradients** are the exact derivatives with every branch held fixed: none through the
+        footprint, the 1/255 cut or the :math:`T < 10^{-4}` stop, and none to :math:`o_i` or
+        :math:`g_i` where :math:`o_i g_i > 0.99` (clamped). Means get pixel-unit gradients;
+        ``d/d s_xy`` treats :math:`s_{xy}` as the one parameter in both off-diagonal entries.
+        No gradient for ``batch_ids``; double backward is not supported.
+
+    Args:
+        means (Tensor[N, 2]): Gaussian centres (x = column, y = row), BEV pixels.
+        covs (Tensor[N, 3]): covariances ``(s_xx, s_xy, s_yy)``, pixel^2, used as given.
+        features (Tensor[N, C]): per-Gaussian features, any ``C >= 1``.
+        opacities (Tensor[N]): opacities in [0, 1].
+        batch_ids (Tensor[N], int64): sample of each Gaussian, in ``[0, batch_size)``.
+        batch_size (int): number of output samples B.
+        height (int): grid rows H. width (int): grid columns W.
+        blend (str): ``"alpha"`` (default) or ``"sum"``.
+
+    Returns:
+        Tensor[B, C, H, W] of the inputs' dtype (float32 or float64) on their device. Samples
+        without Gaussians are zeros.
+
+    Example:
+        >>> bev = rasterize_bev_gaussians(means, covs, feats, opac, batch_ids, 2, 200, 200)
+    """
+    return rasterize_bev_gaussians_with_state(means, covs, features, opacities, batch_ids,
+                                              batch_size, height, width, blend)[0]

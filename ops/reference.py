@@ -1,0 +1,183 @@
+"""Pure-PyTorch reference of :func:`ops.rasterize_bev_gaussians`.
+
+It follows the op's definition literally (one dense ``(pixels, Gaussians)`` weight matrix per
+pixel tile, ``cumprod`` for the transmittance) and is differentiable through autograd, with
+every branch decision (footprint, 1/255 cut, clamp, ``T < 1e-4`` stop) taken under
+``torch.no_grad`` so autograd sees exactly the "decisions held fixed" derivative the kernels
+implement. It is the oracle of ``tests/ops``; it is not meant to be fast.
+
+Memory: pixels are processed in ``tile x tile`` chunks, each with only the Gaussians whose
+footprint box overlaps the chunk, and when a gradient is needed each chunk runs under
+``torch.utils.checkpoint`` so that only its ``(P, C)`` output is kept for the backward. This
+lets it run at the benchmark size (N = 10,080, C = 128, 200 x 200) in a few hundred MB.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.utils.checkpoint import checkpoint
+
+# Mirrors ops/csrc/rasterize_bev_gaussians.h.
+MAX_ALPHA = 0.99
+MIN_ALPHA = 1.0 / 255.0
+MIN_TRANSMITTANCE = 1e-4
+FOOTPRINT_SIGMAS = 3.0
+
+__all__ = ['rasterize_bev_gaussians_reference', 'reference_forward']
+
+
+def _chunk(px: Tensor, py: Tensor, mu: Tensor, conic: Tensor, opac: Tensor, feats: Tensor,
+           radius: Tensor, alpha_blend: bool) -> tuple[Tensor, Tensor]:
+    """Composite the Gaussians (already in traversal order) onto a set of pixel centres.
+
+    Args:
+        px, py: (P,) pixel-centre coordinates, pixels.
+        mu: (n, 2) means, pixels. conic: (n, 3) (A, B, Cc), 1/pixel^2.
+        opac: (n,) opacities. feats: (n, C) features. radius: (n,) footprint half-size, pixels.
+        alpha_blend: front-to-back compositing if True, plain weighted sum otherwise.
+
+    Returns:
+        (P, C) composited features and (P,) final transmittance.
+    """
+    dx = px[:, None] - mu[None, :, 0]
+    dy = py[:, None] - mu[None, :, 1]
+    a_, b_, c_ = conic[:, 0], conic[:, 1], conic[:, 2]
+    # Same evaluation order as the kernels so that decisions agree bit for bit.
+    power = -0.5 * (a_ * dx * dx + 2 * b_ * dx * dy + c_ * dy * dy)
+    alpha = torch.clamp(opac * torch.exp(power), max=MAX_ALPHA)
+    with torch.no_grad():
+        keep = (dx.abs() <= radius) & (dy.abs() <= radius)
+        keep &= alpha >= torch.tensor(MIN_ALPHA, dtype=alpha.dtype)
+    a = torch.where(keep, alpha, torch.zeros((), dtype=alpha.dtype))
+    if alpha_blend:
+        one_minus = 1 - a
+        incl = torch.cumprod(one_minus, dim=1)  # T after each Gaussian, sequential product
+        with torch.no_grad():
+            # cumprod only drops at kept Gaussians, so "incl >= 1e-4" is exactly "before the
+            # stop"; the Gaussian that would push T below 1e-4 and all later ones are out.
+            comp = keep & (incl >= torch.tensor(MIN_TRANSMITTANCE, dtype=incl.dtype))
+        excl = torch.cat([torch.ones_like(incl[:, :1]), incl[:, :-1]], dim=1)
+        w = torch.where(comp, a * excl, torch.zeros((), dtype=a.dtype))
+        with torch.no_grad():
+            # final_T = T after the last composited Gaussian (1 when there is none).
+            last = torch.where(comp, torch.arange(comp.shape[1], device=comp.device),
+                               torch.full((), -1, device=comp.device)).amax(dim=1)
+            final_t = torch.where(last >= 0,
+                                  incl.gather(1, last.clamp(min=0)[:, None])[:, 0],
+                                  torch.ones((), dtype=incl.dtype))
+    else:
+        w = a
+        final_t = torch.ones(px.shape[0], dtype=a.dtype, device=a.device)
+    return w @ feats, final_t
+
+
+def reference_forward(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
+                      batch_ids: Tensor, batch_size: int, height: int, width: int,
+                      blend: str = 'alpha', tile: int = 32) -> tuple[Tensor, Tensor]:
+    """Reference forward returning the image and the final transmittance.
+
+    Same arguments as :func:`rasterize_bev_gaussians_reference`; ``tile`` is the pixel chunk
+    edge. Returns ``out`` (B, C, H, W) and ``final_T`` (B, H, W) (ones for ``"sum"``).
+    """
+    if blend not in ('alpha', 'sum'):
+        raise ValueError(f'blend must be "alpha" or "sum", got {blend!r}')
+    dtype, device = features.dtype, features.device
+    n, channels = features.shape
+    out_flat = features.new_zeros(batch_size * height * width, channels)
+    final_t = torch.ones(batch_size * height * width, dtype=dtype, device=device)
+    if n == 0:
+        return (out_flat.view(batch_size, height, width, channels).permute(0, 3, 1, 2)
+                .contiguous(), final_t.view(batch_size, height, width))
+
+    sxx, sxy, syy = covs[:, 0], covs[:, 1], covs[:, 2]
+    with torch.no_grad():
+        det_nograd = sxx * syy - sxy * sxy
+        finite = (torch.isfinite(means).all(1) & torch.isfinite(covs).all(1)
+                  & torch.isfinite(opacities))
+        valid = finite & (sxx > 0) & (syy > 0) & (det_nograd > 0)
+        lam = 0.5 * (sxx + syy) + torch.sqrt(0.25 * ((sxx - syy) * (sxx - syy)) + sxy * sxy)
+        radius = torch.ceil(FOOTPRINT_SIGMAS * torch.sqrt(lam))
+    # Invalid Gaussians are replaced by harmless values through torch.where, so they get an
+    # exactly zero gradient and never produce NaNs in the backward.
+    one = torch.ones((), dtype=dtype, device=device)
+    zero = torch.zeros((), dtype=dtype, device=device)
+    vx = valid[:, None]
+    mu = torch.where(vx, means, zero)
+    c_xx = torch.where(valid, sxx, one)
+    c_xy = torch.where(valid, sxy, zero)
+    c_yy = torch.where(valid, syy, one)
+    det = c_xx * c_yy - c_xy * c_xy
+    conic = torch.stack([c_yy / det, -c_xy / det, c_xx / det], dim=1)
+    opac = torch.where(valid, opacities, zero)
+
+    need_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (means, covs, features, opacities))
+    pix_y = torch.arange(height, dtype=dtype, device=device) + 0.5
+    pix_x = torch.arange(width, dtype=dtype, device=device) + 0.5
+    chunks, chunk_index = [], []
+    for b in range(batch_size):
+        with torch.no_grad():
+            idx = torch.nonzero(valid & (batch_ids == b)).flatten()
+            if blend == 'alpha':
+                # Descending opacity, ties by lower index first (stable sort).
+                order = torch.sort(-opacities[idx], stable=True).indices
+                idx = idx[order]
+        if idx.numel() == 0:
+            continue
+        mu_b, r_b = mu[idx], radius[idx]
+        with torch.no_grad():
+            lo_x, hi_x = mu_b[:, 0] - r_b, mu_b[:, 0] + r_b
+            lo_y, hi_y = mu_b[:, 1] - r_b, mu_b[:, 1] + r_b
+        for y0 in range(0, height, tile):
+            y1 = min(y0 + tile, height)
+            for x0 in range(0, width, tile):
+                x1 = min(x0 + tile, width)
+                with torch.no_grad():
+                    # Conservative overlap of the footprint box with the chunk's centres; the
+                    # exact footprint test happens per pixel inside _chunk.
+                    hit = ((hi_x >= pix_x[x0]) & (lo_x <= pix_x[x1 - 1])
+                           & (hi_y >= pix_y[y0]) & (lo_y <= pix_y[y1 - 1]))
+                    sel = torch.nonzero(hit).flatten()
+                if sel.numel() == 0:
+                    continue
+                gi = idx[sel]
+                py, px = torch.meshgrid(pix_y[y0:y1], pix_x[x0:x1], indexing='ij')
+                px, py = px.reshape(-1), py.reshape(-1)
+                args = (px, py, mu[gi], conic[gi], opac[gi], features[gi], radius[gi],
+                        blend == 'alpha')
+                if need_grad:
+                    res, ft = checkpoint(_chunk, *args, use_reentrant=False)
+                else:
+                    res, ft = _chunk(*args)
+                rows = torch.arange(y0, y1, device=device)[:, None]
+                cols = torch.arange(x0, x1, device=device)[None, :]
+                flat = (b * height * width + rows * width + cols).reshape(-1)
+                chunks.append(res)
+                chunk_index.append(flat)
+                final_t[flat] = ft.detach()
+    if chunks:
+        out_flat = out_flat.index_add(0, torch.cat(chunk_index), torch.cat(chunks))
+    out = out_flat.view(batch_size, height, width, channels).permute(0, 3, 1, 2).contiguous()
+    return out, final_t.view(batch_size, height, width)
+
+
+def rasterize_bev_gaussians_reference(means: Tensor, covs: Tensor, features: Tensor,
+                                      opacities: Tensor, batch_ids: Tensor, batch_size: int,
+                                      height: int, width: int, blend: str = 'alpha') -> Tensor:
+    """PyTorch twin of :func:`ops.rasterize_bev_gaussians` (same arguments, same result).
+
+    Args:
+        means: (N, 2) BEV pixel coordinates (x = column, y = row), pixels.
+        covs: (N, 3) covariance (s_xx, s_xy, s_yy), pixel^2.
+        features: (N, C) features.
+        opacities: (N,) opacities in [0, 1].
+        batch_ids: (N,) int64 sample index in [0, batch_size).
+        batch_size, height, width: output size.
+        blend: ``"alpha"`` (front-to-back by descending opacity) or ``"sum"``.
+
+    Returns:
+        (batch_size, C, height, width) tensor of the features' dtype, differentiable with
+        respect to means, covs, features and opacities.
+    """
+    return reference_forward(means, covs, features, opacities, batch_ids, batch_size, height,
+                             width, blend)[0]
