@@ -13,8 +13,10 @@
 //   dL/dA = -0.5 dx^2 dL/dpower, dL/dB = -dx dy dL/dpower, dL/dCc = -0.5 dy^2 dL/dpower,
 //   dL/dmu = (A dx + B dy, B dx + Cc dy) dL/dpower.
 // Per Gaussian and warp the 32 pixel contributions are summed with shuffles, then one atomic
-// per value goes to global memory. A last per-Gaussian kernel maps dL/d(A, B, Cc) to
-// dL/d(s_xx, s_xy, s_yy). CUDA runtime only.
+// per value goes to global memory: features straight into grad_features (dtype T), the six
+// scalars (mu_x, mu_y, A, B, Cc, o) into a double scratch, as the CPU kernel accumulates them
+// in double. A last per-Gaussian kernel writes grad_means / grad_opacities and maps
+// dL/d(A, B, Cc) to dL/d(s_xx, s_xy, s_yy). CUDA runtime only.
 #include "rasterize_bev_gaussians_common.cuh"
 
 namespace gaussian_lss {
@@ -23,13 +25,13 @@ namespace detail {
 namespace {
 
 constexpr int kThreads = 256;
+constexpr int kScalarGrads = 6;  // per Gaussian: d/d(mu_x, mu_y, A, B, Cc, o), in double
 
 template <typename T, int CH, bool kAlphaBlend>
 __global__ void __launch_bounds__(kBlockSize)
     render_backward_kernel(RenderParams<T> p, const T* __restrict__ grad_out,
                            const T* __restrict__ final_T, const int32_t* __restrict__ n_contrib,
-                           T* __restrict__ grad_means, T* __restrict__ grad_conic,
-                           T* __restrict__ grad_features, T* __restrict__ grad_opacities) {
+                           T* __restrict__ grad_features, double* __restrict__ grad_scalars) {
   static_assert(sizeof(SharedBatch<T, CH>) + sizeof(int) <= 48 * 1024,
                 "static shared memory over 48 KiB");
   __shared__ SharedBatch<T, CH> sh;
@@ -144,79 +146,83 @@ __global__ void __launch_bounds__(kBlockSize)
       const T s3 = warp_allsum(g_b);
       const T s4 = warp_allsum(g_c);
       const T s5 = warp_allsum(g_o);
+      const T mine_s = lane == 0 ? s0 : lane == 1 ? s1 : lane == 2 ? s2
+                     : lane == 3 ? s3 : lane == 4 ? s4 : s5;
       const int64_t gid = sh.id[j];
       if (lane < nc) atomicAdd(&grad_features[gid * p.channels + c0 + lane], mine_f);
-      switch (lane) {
-        case 0: atomicAdd(&grad_means[2 * gid + 0], s0); break;
-        case 1: atomicAdd(&grad_means[2 * gid + 1], s1); break;
-        case 2: atomicAdd(&grad_conic[3 * gid + 0], s2); break;
-        case 3: atomicAdd(&grad_conic[3 * gid + 1], s3); break;
-        case 4: atomicAdd(&grad_conic[3 * gid + 2], s4); break;
-        case 5: atomicAdd(&grad_opacities[gid], s5); break;
-        default: break;
+      if (lane < kScalarGrads) {
+        atomicAdd(&grad_scalars[gid * kScalarGrads + lane], static_cast<double>(mine_s));
       }
     }
   }
 }
 
-// dL/d(s_xx, s_xy, s_yy) from dL/d(A, B, Cc), with (A, B, Cc) = (s_yy, -s_xy, s_xx) / det:
+// Writes grad_means and grad_opacities and maps dL/d(A, B, Cc) to dL/d(s_xx, s_xy, s_yy),
+// in double, with (A, B, Cc) = (s_yy, -s_xy, s_xx) / det:
 //   dL/ds_xx = -(gA s_yy^2 - gB s_xy s_yy + gC s_xy^2) / det^2
 //   dL/ds_yy = -(gA s_xy^2 - gB s_xy s_xx + gC s_xx^2) / det^2
 //   dL/ds_xy = (2 gA s_xy s_yy - gB (s_xx s_yy + s_xy^2) + 2 gC s_xx s_xy) / det^2
-// (s_xy is one parameter in both off-diagonal entries; invalid Gaussians get zeros).
+// (s_xy is one parameter in both off-diagonal entries). Invalid Gaussians were never binned,
+// so their scalars are 0; their covariance gradient is set to 0 explicitly (det may be 0).
 template <typename T>
-__global__ void conic_to_cov_kernel(int64_t n, const T* __restrict__ means,
-                                    const T* __restrict__ covs,
-                                    const T* __restrict__ opacities,
-                                    const T* __restrict__ grad_conic,
-                                    T* __restrict__ grad_covs) {
+__global__ void finalize_kernel(int64_t n, const T* __restrict__ means,
+                                const T* __restrict__ covs, const T* __restrict__ opacities,
+                                const double* __restrict__ grad_scalars,
+                                T* __restrict__ grad_means, T* __restrict__ grad_covs,
+                                T* __restrict__ grad_opacities) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n) return;
-  const T sxx = covs[3 * i + 0];
-  const T sxy = covs[3 * i + 1];
-  const T syy = covs[3 * i + 2];
+  const double* gs = grad_scalars + kScalarGrads * i;
+  grad_means[2 * i + 0] = static_cast<T>(gs[0]);
+  grad_means[2 * i + 1] = static_cast<T>(gs[1]);
+  grad_opacities[i] = static_cast<T>(gs[5]);
   Geometry<T> geo;
-  if (!gaussian_geometry(means[2 * i + 0], means[2 * i + 1], sxx, sxy, syy, opacities[i],
-                         &geo)) {
+  if (!gaussian_geometry(means[2 * i + 0], means[2 * i + 1], covs[3 * i + 0], covs[3 * i + 1],
+                         covs[3 * i + 2], opacities[i], &geo)) {
     grad_covs[3 * i + 0] = T(0);
     grad_covs[3 * i + 1] = T(0);
     grad_covs[3 * i + 2] = T(0);
     return;
   }
-  const T ga = grad_conic[3 * i + 0];
-  const T gb = grad_conic[3 * i + 1];
-  const T gc = grad_conic[3 * i + 2];
-  const T inv_det2 = T(1) / (geo.det * geo.det);
-  grad_covs[3 * i + 0] = -(ga * syy * syy - gb * sxy * syy + gc * sxy * sxy) * inv_det2;
-  grad_covs[3 * i + 1] =
-      (T(2) * ga * sxy * syy - gb * (sxx * syy + sxy * sxy) + T(2) * gc * sxx * sxy) * inv_det2;
-  grad_covs[3 * i + 2] = -(ga * sxy * sxy - gb * sxy * sxx + gc * sxx * sxx) * inv_det2;
+  const double sxx = covs[3 * i + 0];
+  const double sxy = covs[3 * i + 1];
+  const double syy = covs[3 * i + 2];
+  const double ga = gs[2];
+  const double gb = gs[3];
+  const double gc = gs[4];
+  const double det = sxx * syy - sxy * sxy;
+  const double inv_det2 = 1.0 / (det * det);
+  grad_covs[3 * i + 0] =
+      static_cast<T>(-(ga * syy * syy - gb * sxy * syy + gc * sxy * sxy) * inv_det2);
+  grad_covs[3 * i + 1] = static_cast<T>(
+      (2.0 * ga * sxy * syy - gb * (sxx * syy + sxy * sxy) + 2.0 * gc * sxx * sxy) * inv_det2);
+  grad_covs[3 * i + 2] =
+      static_cast<T>(-(ga * sxy * sxy - gb * sxy * sxx + gc * sxx * sxx) * inv_det2);
 }
 
 template <typename T, int CH, bool kAlphaBlend>
 Result launch_backward(const RenderParams<T>& p, int64_t num_blocks, const BackwardArgs<T>& a,
-                       T* grad_conic, cudaStream_t stream) {
+                       double* grad_scalars, cudaStream_t stream) {
   render_backward_kernel<T, CH, kAlphaBlend>
       <<<static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream>>>(
-          p, a.grad_out, a.final_T, a.n_contrib, a.grad_means, grad_conic, a.grad_features,
-          a.grad_opacities);
+          p, a.grad_out, a.final_T, a.n_contrib, a.grad_features, grad_scalars);
   GLSS_LAUNCH_CHECK("render_backward_kernel launch");
   return Result{};
 }
 
 template <typename T, bool kAlphaBlend>
 Result dispatch_backward(int width_ch, const RenderParams<T>& p, int64_t num_blocks,
-                         const BackwardArgs<T>& a, T* grad_conic, cudaStream_t stream) {
+                         const BackwardArgs<T>& a, double* grad_scalars, cudaStream_t stream) {
   switch (width_ch) {
     case 1:
-      return launch_backward<T, 1, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+      return launch_backward<T, 1, kAlphaBlend>(p, num_blocks, a, grad_scalars, stream);
     case 4:
-      return launch_backward<T, 4, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+      return launch_backward<T, 4, kAlphaBlend>(p, num_blocks, a, grad_scalars, stream);
     case 16:
-      return launch_backward<T, 16, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+      return launch_backward<T, 16, kAlphaBlend>(p, num_blocks, a, grad_scalars, stream);
     case 32:
       if constexpr (ChunkWidths<T>::kMax >= 32) {
-        return launch_backward<T, 32, kAlphaBlend>(p, num_blocks, a, grad_conic, stream);
+        return launch_backward<T, 32, kAlphaBlend>(p, num_blocks, a, grad_scalars, stream);
       }
       break;
     default:
@@ -256,10 +262,11 @@ Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
   GLSS_RESULT_TRY(bin_gaussians(in, scratch, stream, &bins));
   if (bins.num_pairs == 0) return Result{};  // no Gaussian reaches any pixel
 
-  T* grad_conic = nullptr;
-  GLSS_RESULT_TRY(take(scratch, static_cast<std::size_t>(3 * n), &grad_conic, "grad conic"));
-  GLSS_CUDA_TRY(cudaMemsetAsync(grad_conic, 0, sizeof(T) * 3 * n, stream),
-                "cudaMemsetAsync(grad conic)");
+  double* grad_scalars = nullptr;
+  GLSS_RESULT_TRY(take(scratch, static_cast<std::size_t>(kScalarGrads * n), &grad_scalars,
+                       "scalar gradients"));
+  GLSS_CUDA_TRY(cudaMemsetAsync(grad_scalars, 0, sizeof(double) * kScalarGrads * n, stream),
+                "cudaMemsetAsync(scalar gradients)");
 
   const int width_ch = chunk_width<T>(in.channels);
   const int64_t chunks = in.channels > 0 ? (in.channels + width_ch - 1) / width_ch : 1;
@@ -282,14 +289,15 @@ Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
   p.tiles_x = bins.tiles_x;
   p.num_chunks = static_cast<int>(chunks);
   if (in.blend == Blend::kAlpha) {
-    GLSS_RESULT_TRY(dispatch_backward<T, true>(width_ch, p, num_blocks, a, grad_conic, stream));
+    GLSS_RESULT_TRY(dispatch_backward<T, true>(width_ch, p, num_blocks, a, grad_scalars, stream));
   } else {
-    GLSS_RESULT_TRY(dispatch_backward<T, false>(width_ch, p, num_blocks, a, grad_conic, stream));
+    GLSS_RESULT_TRY(dispatch_backward<T, false>(width_ch, p, num_blocks, a, grad_scalars, stream));
   }
 
-  conic_to_cov_kernel<T><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
-      n, in.means, in.covs, in.opacities, grad_conic, a.grad_covs);
-  GLSS_LAUNCH_CHECK("conic_to_cov_kernel launch");
+  finalize_kernel<T><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+      n, in.means, in.covs, in.opacities, grad_scalars, a.grad_means, a.grad_covs,
+      a.grad_opacities);
+  GLSS_LAUNCH_CHECK("finalize_kernel launch");
   return Result{};
 }
 

@@ -1,7 +1,8 @@
 // Binning of Gaussians into 16x16 pixel tiles (3DGS / gsplat style), shared by the forward and
-// the backward: per-Gaussian preprocessing, a stable opacity sort that gives every Gaussian its
-// compositing rank, duplication into 64-bit (sample * tiles + tile, rank) keys, a CUB radix
-// sort of those keys and the [start, end) range of every tile in the sorted list.
+// the backward: per-Gaussian preprocessing, a rank per Gaussian (for "alpha" its position in a
+// stable sort on descending opacity; for "sum" its index, the CPU kernel's summation order),
+// duplication into 64-bit (sample * tiles + tile, rank) keys, a CUB radix sort of those keys
+// and the [start, end) range of every tile in the sorted list.
 // CUDA runtime and CUB only.
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_scan.cuh>
@@ -48,7 +49,8 @@ __global__ void preprocess_kernel(int64_t n, const T* __restrict__ means,
                                   T* __restrict__ radius, int4* __restrict__ tile_rect,
                                   int64_t* __restrict__ tiles_touched,
                                   typename OpacityKey<T>::type* __restrict__ opacity_keys,
-                                  int32_t* __restrict__ order, int* __restrict__ bad_batch_id) {
+                                  int32_t* __restrict__ order,
+                                  unsigned long long* __restrict__ first_bad) {
   const int64_t i = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (i >= n) return;
   const T o = opacities[i];
@@ -63,7 +65,7 @@ __global__ void preprocess_kernel(int64_t n, const T* __restrict__ means,
 
   const int64_t b = batch_ids[i];
   if (b < 0 || b >= batch_size) {
-    atomicOr(bad_batch_id, 1);
+    atomicMin(first_bad, static_cast<unsigned long long>(i));
     return;
   }
   Geometry<T> geo;
@@ -97,12 +99,13 @@ __global__ void preprocess_kernel(int64_t n, const T* __restrict__ means,
       static_cast<int64_t>(rect.z - rect.x + 1) * static_cast<int64_t>(rect.w - rect.y + 1);
 }
 
-// rank[order[k]] = k: position of Gaussian order[k] in the (stable) descending-opacity order.
+// rank[order[k]] = k: position of Gaussian order[k] in the (stable) descending-opacity order;
+// without an order (nullptr), rank[i] = i.
 __global__ void rank_kernel(int64_t n, const int32_t* __restrict__ sorted_order,
                             uint32_t* __restrict__ rank) {
   const int64_t k = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (k >= n) return;
-  rank[sorted_order[k]] = static_cast<uint32_t>(k);
+  rank[sorted_order != nullptr ? sorted_order[k] : k] = static_cast<uint32_t>(k);
 }
 
 // One key per (Gaussian, touched tile): tile id (sample-major) in the high bits, the rank in
@@ -202,7 +205,7 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   int32_t* order_in = nullptr;
   int32_t* order_out = nullptr;
   uint32_t* rank = nullptr;
-  int* flag = nullptr;
+  unsigned long long* first_bad = nullptr;
   const std::size_t un = static_cast<std::size_t>(n);
   GLSS_RESULT_TRY(take(scratch, un, &tile_rect, "tile rectangles"));
   GLSS_RESULT_TRY(take(scratch, un, &touched, "tile counts"));
@@ -212,12 +215,14 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, un, &order_in, "opacity order"));
   GLSS_RESULT_TRY(take(scratch, un, &order_out, "sorted opacity order"));
   GLSS_RESULT_TRY(take(scratch, un, &rank, "ranks"));
-  GLSS_RESULT_TRY(take(scratch, 1, &flag, "error flag"));
-  GLSS_CUDA_TRY(cudaMemsetAsync(flag, 0, sizeof(int), stream), "cudaMemsetAsync(error flag)");
+  GLSS_RESULT_TRY(take(scratch, 1, &first_bad, "error flag"));
+  // All ones = no bad batch id (atomicMin lowers it to the first bad index).
+  GLSS_CUDA_TRY(cudaMemsetAsync(first_bad, 0xff, sizeof(unsigned long long), stream),
+                "cudaMemsetAsync(error flag)");
 
   preprocess_kernel<T><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
       n, in.means, in.covs, in.opacities, in.batch_ids, in.batch_size, height, width, conic,
-      radius, tile_rect, touched, okeys_in, order_in, flag);
+      radius, tile_rect, touched, okeys_in, order_in, first_bad);
   GLSS_LAUNCH_CHECK("preprocess_kernel launch");
 
   // Inclusive prefix sum of the per-Gaussian tile counts (int64: cannot overflow).
@@ -231,35 +236,42 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                                               static_cast<int>(n), stream),
                 "cub::DeviceScan::InclusiveSum");
 
-  // Stable radix sort on the descending-opacity key; values start as 0..N-1, so ties keep the
-  // lower index first, exactly a stable sort on -o.
-  std::size_t osort_bytes = 0;
-  GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(nullptr, osort_bytes, okeys_in, okeys_out,
-                                                order_in, order_out, static_cast<int>(n), 0,
-                                                static_cast<int>(8 * sizeof(OKey)), stream),
-                "cub::DeviceRadixSort::SortPairs(opacity) (size query)");
-  char* osort_temp = nullptr;
-  GLSS_RESULT_TRY(
-      take(scratch, osort_bytes, &osort_temp, "opacity sort temp"));
-  GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(osort_temp, osort_bytes, okeys_in, okeys_out,
-                                                order_in, order_out, static_cast<int>(n), 0,
-                                                static_cast<int>(8 * sizeof(OKey)), stream),
-                "cub::DeviceRadixSort::SortPairs(opacity)");
-  rank_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(n, order_out, rank);
+  const bool by_opacity = in.blend == Blend::kAlpha;
+  if (by_opacity) {
+    // Stable radix sort on the descending-opacity key; values start as 0..N-1, so ties keep
+    // the lower index first, exactly a stable sort on -o.
+    std::size_t osort_bytes = 0;
+    GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(nullptr, osort_bytes, okeys_in, okeys_out,
+                                                  order_in, order_out, static_cast<int>(n), 0,
+                                                  static_cast<int>(8 * sizeof(OKey)), stream),
+                  "cub::DeviceRadixSort::SortPairs(opacity) (size query)");
+    char* osort_temp = nullptr;
+    GLSS_RESULT_TRY(take(scratch, osort_bytes, &osort_temp, "opacity sort temp"));
+    GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(osort_temp, osort_bytes, okeys_in, okeys_out,
+                                                  order_in, order_out, static_cast<int>(n), 0,
+                                                  static_cast<int>(8 * sizeof(OKey)), stream),
+                  "cub::DeviceRadixSort::SortPairs(opacity)");
+  }
+  rank_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+      n, by_opacity ? order_out : nullptr, rank);
   GLSS_LAUNCH_CHECK("rank_kernel launch");
 
   // The number of (Gaussian, tile) pairs sizes the key arrays: read it (and the batch-id
   // check) back to the host. Pageable host memory makes the copy synchronous; the stream
   // synchronisation also surfaces errors of the kernels above.
   int64_t total = 0;
-  int bad = 0;
+  unsigned long long bad = 0;
   GLSS_CUDA_TRY(cudaMemcpyAsync(&total, offsets + (n - 1), sizeof(int64_t),
                                 cudaMemcpyDeviceToHost, stream),
                 "cudaMemcpyAsync(pair count)");
-  GLSS_CUDA_TRY(cudaMemcpyAsync(&bad, flag, sizeof(int), cudaMemcpyDeviceToHost, stream),
+  GLSS_CUDA_TRY(cudaMemcpyAsync(&bad, first_bad, sizeof(bad), cudaMemcpyDeviceToHost, stream),
                 "cudaMemcpyAsync(error flag)");
   GLSS_CUDA_TRY(cudaStreamSynchronize(stream), "cudaStreamSynchronize(after preprocessing)");
-  if (bad != 0) return failure(Status::kBadBatchId, "batch_ids");
+  if (bad != ~0ull) {
+    Result r = failure(Status::kBadBatchId, "batch_ids");
+    r.index = static_cast<int64_t>(bad);
+    return r;
+  }
   if (total >= (int64_t{1} << 31)) {
     return failure(Status::kTooLarge, "more than 2^31 - 1 Gaussian-tile pairs");
   }

@@ -56,6 +56,7 @@ struct Result {
   Status status = Status::kOk;
   cudaError_t cuda_error = cudaSuccess;
   const char* where = "";  // static string naming the step that failed
+  int64_t index = -1;      // kBadBatchId: the lowest i with batch_ids[i] out of range
 
   bool ok() const { return status == Status::kOk; }
 };
@@ -73,7 +74,7 @@ struct GaussianInputs {
   const int64_t* batch_ids = nullptr; // (N,)
   int64_t num_gaussians = 0;          // N, < 2^31
   int64_t channels = 0;               // C >= 0
-  int64_t batch_size = 0;             // B
+  int64_t batch_size = 0;             // B (batch_ids are checked against it)
   int64_t height = 0;                 // H
   int64_t width = 0;                  // W
   Blend blend = Blend::kAlpha;
