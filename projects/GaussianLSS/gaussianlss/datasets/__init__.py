@@ -1,0 +1,15 @@
+"""nuScenes data layer: info conversion, the dataset class and the pipeline transforms.
+
+Importing this package registers ``GaussianLSSNuScenesDataset`` (``DATASETS``) and the
+transforms of :mod:`.transforms` (``TRANSFORMS``) in mmdet3d's registries.
+"""
+from .nuscenes_dataset import GaussianLSSNuScenesDataset
+from .transforms import (GaussianLSSBEVAug, GaussianLSSBEVTargets, GaussianLSSImageAug,
+                         GaussianLSSMapLayers, LoadGaussianLSSAnnotations3D,
+                         LoadGaussianLSSMultiViewImages, PackGaussianLSSInputs)
+
+__all__ = [
+    'GaussianLSSNuScenesDataset', 'LoadGaussianLSSMultiViewImages',
+    'LoadGaussianLSSAnnotations3D', 'GaussianLSSImageAug', 'GaussianLSSBEVAug',
+    'GaussianLSSBEVTargets', 'GaussianLSSMapLayers', 'PackGaussianLSSInputs',
+]

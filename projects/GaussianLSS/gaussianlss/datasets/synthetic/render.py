@@ -1,0 +1,315 @@
+"""Vectorised ray-cast camera renderer with a z-buffer.
+
+Per camera the pixel rays are fixed in the ego frame (the ground is flat and ego poses only
+yaw), so the ground hit of every downward ray is precomputed once: at a keyframe the ground
+colour is one rotation of those ego-frame hit points into the map plus a texture look-up.
+Objects are unions of boxes (``traffic.Agent.parts``); each object is intersected with the
+rays of the pixels inside its projected bounding rectangle by a slab test in its box frame,
+and the nearest hit along each ray wins (z-buffer over the ray distance). The renderer also
+returns the per-pixel object id and each object's unoccluded pixel count (its own hits before
+the z-test), from which the generator computes nuScenes visibility.
+
+Ray of pixel (i, j): d_cam = K^-1 (j + 0.5, i + 0.5, 1), d_ego = R_cam2ego d_cam / |.|,
+origin = the camera's translation in the ego frame. A hit at distance t along the unit ray is
+at origin + t d_ego.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .rig import Sensor, quat_to_matrix
+from .traffic import P_BARRIER, P_BODY, P_BUS, P_CONE, P_WINDOWS, GLASS
+
+SKY_HORIZON = np.array([215, 200, 185], np.float32)   # BGR
+SKY_ZENITH = np.array([200, 150, 95], np.float32)
+HAZE = np.array([200, 195, 190], np.float32)
+HAZE_DIST = 450.0          # m, e-folding distance of the haze
+MAX_GROUND = 400.0         # m, ground farther than this along the ray shows the horizon haze
+SUN = np.array([0.45, 0.3, 0.84])
+SUN = SUN / np.linalg.norm(SUN)
+
+
+class GroundTexture:
+    """The map texture of a location at two resolutions.
+
+    Args:
+        texture: (H, W, 3) uint8 BGR, ``texture[row, col]`` at (x, y) = ((col + 0.5) res,
+            (row + 0.5) res) in the global frame.
+        materials: (H, W) uint8 material ids of the same grid.
+        res: metres per texel.
+    """
+
+    def __init__(self, texture: np.ndarray, materials: np.ndarray, res: float) -> None:
+        if texture.shape[:2] != materials.shape:
+            raise ValueError(f'texture {texture.shape} and materials {materials.shape} differ')
+        self.h, self.w = materials.shape
+        self.res = float(res)
+        self.fine = texture.reshape(-1, 3)
+        coarse = cv2.resize(texture, (self.w // 4, self.h // 4), interpolation=cv2.INTER_AREA)
+        self.ch, self.cw = coarse.shape[:2]
+        self.coarse = coarse.reshape(-1, 3)
+        self.materials = materials.reshape(-1)
+
+    def index(self, x: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
+        """Flat texel index of global points (clamped to the canvas)."""
+        scale = 1.0 / (self.res * (4 if level else 1))
+        h, w = (self.ch, self.cw) if level else (self.h, self.w)
+        col = np.clip((x * scale).astype(np.int32), 0, w - 1)
+        row = np.clip((y * scale).astype(np.int32), 0, h - 1)
+        return row * w + col
+
+
+@dataclass
+class FrameObjects:
+    """The objects of one keyframe in the ego frame.
+
+    Attributes:
+        centre: (N, 2) float64 box bottom-centre x, y [m].
+        z0: (N,) bottom height [m].
+        yaw: (N,) heading relative to the ego [rad].
+        yaw_global: (N,) heading in the global frame [rad] (for the sun shading).
+        size: (N, 3) w, l, h [m].
+        parts: list of (P_n, 6) float32 solids per object.
+        colours: list of (P_n, 3) float32 BGR.
+        patterns: list of (P_n,) int32.
+    """
+
+    centre: np.ndarray
+    z0: np.ndarray
+    yaw: np.ndarray
+    yaw_global: np.ndarray
+    size: np.ndarray
+    parts: list
+    colours: list
+    patterns: list
+
+    def __len__(self) -> int:
+        return len(self.z0)
+
+    def corners(self, n: int) -> np.ndarray:
+        """(8, 3) corners of object ``n``'s box in the ego frame."""
+        w, l, h = self.size[n]
+        c, s = np.cos(self.yaw[n]), np.sin(self.yaw[n])
+        xs = np.array([1, 1, -1, -1, 1, 1, -1, -1]) * l / 2
+        ys = np.array([1, -1, -1, 1, 1, -1, -1, 1]) * w / 2
+        zs = np.array([0, 0, 0, 0, 1, 1, 1, 1]) * h + self.z0[n]
+        return np.column_stack([self.centre[n, 0] + c * xs - s * ys,
+                                self.centre[n, 1] + s * xs + c * ys, zs])
+
+    def local(self, n: int, origin: np.ndarray, dx: np.ndarray, dy: np.ndarray,
+              dz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """A ray origin and directions (ego frame) in object ``n``'s box frame."""
+        c, s = np.cos(self.yaw[n]), np.sin(self.yaw[n])
+        ox, oy = origin[0] - self.centre[n, 0], origin[1] - self.centre[n, 1]
+        o = np.array([c * ox + s * oy, -s * ox + c * oy, origin[2] - self.z0[n]], np.float32)
+        return o, (c * dx + s * dy).astype(np.float32), (-s * dx + c * dy).astype(np.float32), dz
+
+
+def slab_test(o: np.ndarray, inv: tuple[np.ndarray, np.ndarray, np.ndarray],
+              box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ray / axis-aligned box intersection (slab method), for rays starting outside the box.
+
+    For each axis a the ray o + t d is inside the slab [lo_a, hi_a] for t between
+    (lo_a - o_a) / d_a and (hi_a - o_a) / d_a; the ray meets the box where the three
+    intervals overlap: t_near = max_a min(...), t_far = min_a max(...), t_near <= t_far.
+
+    Args:
+        o: (3,) ray origin in the box frame.
+        inv: 1 / d per axis, arrays of one shape S (inf where d_a = 0).
+        box: (6,) x0, x1, y0, y1, z0, z1.
+
+    Returns:
+        t: S float32 distance to the entry point (inf where the ray misses).
+        axis: S int8 axis (0, 1, 2) of the entry face.
+    """
+    with np.errstate(invalid='ignore'):
+        ta = [(box[2 * a] - o[a]) * inv[a] for a in range(3)]
+        tb = [(box[2 * a + 1] - o[a]) * inv[a] for a in range(3)]
+        near = [np.minimum(ta[a], tb[a]) for a in range(3)]
+        far = np.minimum(np.minimum(np.maximum(ta[0], tb[0]), np.maximum(ta[1], tb[1])),
+                         np.maximum(ta[2], tb[2]))
+        tn = np.maximum(np.maximum(near[0], near[1]), near[2])
+        hit = (tn <= far) & (tn > 0)
+    axis = np.where(near[0] >= np.maximum(near[1], near[2]), 0,
+                    np.where(near[1] >= near[2], 1, 2)).astype(np.int8)
+    return np.where(hit, tn, np.inf).astype(np.float32), axis
+
+
+def _inverse(d: np.ndarray) -> np.ndarray:
+    with np.errstate(divide='ignore'):
+        return (1.0 / d).astype(np.float32)
+
+
+def object_hits(objs: FrameObjects, n: int, origin: np.ndarray, dx: np.ndarray,
+                dy: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Nearest hit of rays with object ``n``'s parts.
+
+    Returns:
+        t: distance (inf: miss), part: part index, face: entry face 0..5 (axis * 2 + 1 when
+        entering through the high face), and the local hit point x, y, z.
+    """
+    o, lx, ly, lz = objs.local(n, origin, dx, dy, dz)
+    inv = (_inverse(lx), _inverse(ly), _inverse(lz))
+    best = np.full(dx.shape, np.inf, np.float32)
+    part = np.zeros(dx.shape, np.int16)
+    face = np.zeros(dx.shape, np.int8)
+    for p, box in enumerate(objs.parts[n]):
+        t, ax = slab_test(o, inv, box)
+        closer = t < best
+        best = np.where(closer, t, best)
+        part = np.where(closer, p, part)
+        face = np.where(closer, ax, face)
+    d_axis = np.where(face == 0, lx, np.where(face == 1, ly, lz))
+    face = face * 2 + (d_axis < 0)          # entering the high face when moving down the axis
+    hx, hy, hz = o[0] + best * lx, o[1] + best * ly, o[2] + best * lz
+    return best, part, face, hx, hy, hz
+
+
+def shade_object(objs: FrameObjects, n: int, part: np.ndarray, face: np.ndarray,
+                 hx: np.ndarray, hy: np.ndarray, hz: np.ndarray) -> np.ndarray:
+    """BGR colour (M, 3) float32 of M hit pixels of object ``n``.
+
+    Base colour of the part, a pattern (windows, stripes, lights) evaluated at the local hit
+    point, times a Lambert factor 0.45 + 0.6 max(0, n . sun) of the face normal in the global
+    frame.
+    """
+    cols = objs.colours[n][part].copy()
+    pats = objs.patterns[n][part]
+    boxes = objs.parts[n][part]                        # (M, 6)
+    zf = (hz - boxes[:, 4]) / np.maximum(boxes[:, 5] - boxes[:, 4], 1e-3)
+    side = face < 4
+    glass = np.zeros(len(part), bool)
+    glass |= (pats == P_WINDOWS) & side & (zf > 0.12) & (zf < 0.9)
+    glass |= (pats == P_BUS) & side & (((zf > 0.42) & (zf < 0.85) &
+                                        (np.mod(hx + 50.0, 1.3) > 0.15)) |
+                                       ((face == 1) & (zf > 0.3) & (zf < 0.9)))
+    cols[glass] = GLASS
+    stripes = (pats == P_BARRIER) & (np.floor((hy + 50.0) / 0.42).astype(np.int64) % 2 == 0)
+    cols[stripes] = (235, 235, 235)
+    band = (pats == P_CONE) & (zf > 0.45) & (zf < 0.72)
+    cols[band] = (240, 240, 240)
+    width = np.maximum(boxes[:, 3] - boxes[:, 2], 1e-3)
+    lamp = (pats == P_BODY) & (np.abs(hy) > 0.3 * width) & (zf > 0.45)
+    cols[lamp & (face == 0)] = (40, 30, 200)         # tail lights (entered through x-: rear)
+    cols[lamp & (face == 1)] = (215, 235, 240)       # head lights
+    yaw = objs.yaw_global[n]
+    normals = np.array([[-np.cos(yaw), -np.sin(yaw), 0], [np.cos(yaw), np.sin(yaw), 0],
+                        [np.sin(yaw), -np.cos(yaw), 0], [-np.sin(yaw), np.cos(yaw), 0],
+                        [0, 0, -1], [0, 0, 1]])
+    light = (0.45 + 0.6 * np.maximum(normals @ SUN, 0.0)).astype(np.float32)
+    return cols * light[face][:, None]
+
+
+class CameraModel:
+    """Pixel rays and precomputed ground hits of one camera.
+
+    Args:
+        sensor: the calibrated camera.
+        supersample_haze: unused placeholder kept false (one ray per pixel).
+    """
+
+    def __init__(self, sensor: Sensor) -> None:
+        if sensor.modality != 'camera':
+            raise ValueError(f'{sensor.channel} is not a camera')
+        self.sensor = sensor
+        w, h = sensor.width, sensor.height
+        k = sensor.intrinsic
+        jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        d = np.stack([(jj - k[0, 2]) / k[0, 0], (ii - k[1, 2]) / k[1, 1], np.ones_like(jj)], -1)
+        rot = quat_to_matrix(sensor.rotation)
+        d = d @ rot.T
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        self.dx, self.dy, self.dz = (d[..., a].astype(np.float32) for a in range(3))
+        self.origin = np.asarray(sensor.translation, np.float64)
+        self.ego2cam = np.linalg.inv(sensor.sensor2ego)
+        # Ground hits (plane z = 0): t = -o_z / d_z for d_z < 0.
+        with np.errstate(divide='ignore'):
+            t = np.where(d[..., 2] < -1e-6, -self.origin[2] / d[..., 2], np.inf)
+        ground = t < MAX_GROUND
+        self.ground_idx = np.flatnonzero(ground)
+        tg = t.reshape(-1)[self.ground_idx]
+        self.ground_x = (self.origin[0] + tg * d[..., 0].reshape(-1)[self.ground_idx])
+        self.ground_y = (self.origin[1] + tg * d[..., 1].reshape(-1)[self.ground_idx])
+        self.ground_t = tg.astype(np.float32)
+        # Texture level blend by ground footprint (m per pixel along the ray) and haze.
+        footprint = tg * tg / (k[0, 0] * self.origin[2])
+        blend = np.clip((footprint / 0.1 - 1.5) / 3.0, 0.0, 1.0)
+        haze = 1.0 - np.exp(-tg / HAZE_DIST)
+        self.w_fine = ((1 - blend) * (1 - haze)).astype(np.float32)[:, None]
+        self.w_coarse = (blend * (1 - haze)).astype(np.float32)[:, None]
+        self.haze_add = (haze[:, None] * HAZE[None]).astype(np.float32)
+        # Sky: a gradient by elevation, haze near the horizon.
+        elev = np.clip(d[..., 2], 0.0, 1.0)[..., None] ** 0.6
+        sky = SKY_HORIZON * (1 - elev) + SKY_ZENITH * elev
+        self.background = np.clip(sky, 0, 255).astype(np.uint8)
+        self.base_depth = np.full(h * w, np.inf, np.float32)
+        self.base_depth[self.ground_idx] = self.ground_t
+
+    def project(self, pts_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Image points (N, 2) and camera depths (N,) of ego-frame points (N, 3)."""
+        p = pts_ego @ self.ego2cam[:3, :3].T + self.ego2cam[:3, 3]
+        z = p[:, 2]
+        uv = (p @ self.sensor.intrinsic.T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
+        return uv, z
+
+
+def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
+                  objs: FrameObjects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Renders one camera image at an ego pose.
+
+    Args:
+        cam: the camera.
+        ego_pose: (3,) ego x, y, yaw in the global frame.
+        tex: the location's ground texture.
+        objs: the keyframe's objects (ego frame).
+
+    Returns:
+        image: (H, W, 3) uint8 BGR.
+        ids: (H, W) int32, object index + 1 per pixel (0: ground or sky).
+        depth: (H, W) float32 ray distance [m] (inf: sky).
+        own: (N,) int64 unoccluded projected pixel count of each object in this image.
+    """
+    w, h = cam.sensor.width, cam.sensor.height
+    c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
+    gx = ego_pose[0] + c * cam.ground_x - s * cam.ground_y
+    gy = ego_pose[1] + s * cam.ground_x + c * cam.ground_y
+    col = (tex.fine[tex.index(gx, gy)] * cam.w_fine + tex.coarse[tex.index(gx, gy, 1)]
+           * cam.w_coarse + cam.haze_add)
+    image = cam.background.reshape(-1, 3).copy()
+    image[cam.ground_idx] = np.clip(col, 0, 255).astype(np.uint8)
+    image = image.reshape(h, w, 3)
+    depth = cam.base_depth.copy().reshape(h, w)
+    ids = np.zeros((h, w), np.int32)
+    own = np.zeros(len(objs), np.int64)
+    for n in range(len(objs)):
+        uv, z = cam.project(objs.corners(n))
+        if (z < 0.1).all():
+            continue
+        if (z < 0.1).any():
+            u0, v0, u1, v1 = 0, 0, w, h
+        else:
+            u0 = max(int(np.floor(uv[:, 0].min())), 0)
+            v0 = max(int(np.floor(uv[:, 1].min())), 0)
+            u1 = min(int(np.ceil(uv[:, 0].max())) + 1, w)
+            v1 = min(int(np.ceil(uv[:, 1].max())) + 1, h)
+        if u0 >= u1 or v0 >= v1:
+            continue
+        win = np.s_[v0:v1, u0:u1]
+        t, part, face, hx, hy, hz = object_hits(objs, n, cam.origin, cam.dx[win], cam.dy[win],
+                                                cam.dz[win])
+        mine = np.isfinite(t)
+        own[n] = int(mine.sum())
+        front = mine & (t < depth[win])
+        if not front.any():
+            continue
+        colours = shade_object(objs, n, part[front], face[front], hx[front], hy[front],
+                               hz[front])
+        f = (1.0 - np.exp(-t[front] / HAZE_DIST))[:, None]
+        colours = colours * (1 - f) + HAZE * f
+        depth[win][front] = t[front]
+        ids[win][front] = n + 1
+        image[win][front] = np.clip(colours, 0, 255).astype(np.uint8)
+    return image, ids, depth, own

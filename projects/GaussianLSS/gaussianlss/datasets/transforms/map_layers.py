@@ -1,0 +1,211 @@
+"""Map-layer stage: rasterise the nuScenes map expansion onto the BEV grid.
+
+For each sample the map records around the ego are taken from ``NuScenesMap`` (one per
+``(data_root, location)``, cached per process together with the records' geometry as numpy
+arrays), mapped from global to the augmented LiDAR frame and drawn with cv2 on the grid of
+``docs/architecture.md``::
+
+    X_bev = lidar_aug_matrix @ inv(ego2global @ lidar2ego) @ [x_g, y_g, z_ground, 1]
+
+where ``z_ground`` is the z of the ego pose (nuScenes ego poses lie on the ground, z = 0), so a
+map point is the ground point under it; its (x, y) in the augmented LiDAR frame gives the BEV
+pixel. A pixel of a polygon layer is set when its centre lies inside a polygon (holes are
+cut out); line layers are drawn ``line_width`` pixels wide.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+from mmcv.transforms import BaseTransform
+from mmdet3d.registry import TRANSFORMS
+
+from ..geometry import BEVGrid
+
+__all__ = ['GaussianLSSMapLayers', 'MAP_POLYGON_LAYERS', 'MAP_LINE_LAYERS', 'map_file_path']
+
+MAP_POLYGON_LAYERS = ('drivable_area', 'road_segment', 'road_block', 'lane', 'ped_crossing',
+                      'walkway', 'stop_line', 'carpark_area')
+MAP_LINE_LAYERS = ('road_divider', 'lane_divider')
+# Output layers made of several map-expansion layers.
+COMPOSITE_LAYERS = {'divider': ('road_divider', 'lane_divider')}
+
+_SHIFT = 8
+_DOWNLOAD_HINT = ('download the nuScenes map expansion (nuScenes-map-expansion-v1.3.zip) from '
+                  'https://www.nuscenes.org/download and extract it into {root}/maps so that '
+                  '{root}/maps/expansion/<location>.json exists')
+
+
+def map_file_path(data_root: str | Path, location: str) -> Path:
+    """Path of the map-expansion JSON of ``location`` under ``data_root``."""
+    return Path(data_root) / 'maps' / 'expansion' / f'{location}.json'
+
+
+class _MapGeometry:
+    """All records of the needed layers of one map, as numpy arrays with bounding boxes."""
+
+    def __init__(self, data_root: str, location: str, layers: Sequence[str]) -> None:
+        from nuscenes.map_expansion.map_api import NuScenesMap
+
+        path = map_file_path(data_root, location)
+        if not path.is_file():
+            raise FileNotFoundError(f'map expansion file not found: {path}; '
+                                    + _DOWNLOAD_HINT.format(root=data_root))
+        self.nusc_map = NuScenesMap(dataroot=str(data_root), map_name=location)
+        # layer -> (list of geometries, (R, 4) bboxes x_min, y_min, x_max, y_max)
+        self.layers: dict[str, tuple[list, np.ndarray]] = {}
+        for layer in layers:
+            self.layers[layer] = self._load_layer(layer)
+
+    def _load_layer(self, layer: str) -> tuple[list, np.ndarray]:
+        nmap = self.nusc_map
+        geoms, boxes = [], []
+        for rec in getattr(nmap, layer):
+            if layer in MAP_LINE_LAYERS:
+                line = nmap.extract_line(rec['line_token'])
+                if line.is_empty:
+                    continue
+                geoms.append(np.asarray(line.coords, dtype=np.float64)[:, :2])
+                boxes.append(line.bounds)
+            else:
+                tokens = rec['polygon_tokens'] if 'polygon_tokens' in rec else [
+                    rec['polygon_token']]
+                for tok in tokens:
+                    poly = nmap.extract_polygon(tok)
+                    if poly.is_empty:
+                        continue
+                    rings = [np.asarray(poly.exterior.coords, dtype=np.float64)[:, :2]]
+                    rings += [np.asarray(r.coords, dtype=np.float64)[:, :2]
+                              for r in poly.interiors]
+                    geoms.append(rings)
+                    boxes.append(poly.bounds)
+        return geoms, np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+
+
+@TRANSFORMS.register_module()
+class GaussianLSSMapLayers(BaseTransform):
+    """Rasterise map-expansion layers on the BEV grid, following the BEV augmentation.
+
+    Reads ``map_location`` (written per sample by ``tools/create_data.py``), ``ego2global``
+    (4, 4), ``lidar_points['lidar2ego']`` (4, 4) and ``lidar_aug_matrix`` (4, 4, identity if
+    absent). Writes ``gt_bev_map`` (L, H, W) uint8 {0, 1} and ``bev_map_layers`` (L names).
+
+    Args:
+        data_root: nuScenes root containing ``maps/expansion/<location>.json``.
+        layers: output layers, each a map-expansion layer (``MAP_POLYGON_LAYERS``,
+            ``MAP_LINE_LAYERS``) or ``'divider'`` (= road_divider + lane_divider).
+        bev_range: ``(x_min, y_min, x_max, y_max)`` metres, as for the BEV targets.
+        resolution: metres per pixel.
+        line_width: width of line layers in BEV pixels.
+    """
+
+    _cache: dict[tuple[str, str, tuple[str, ...]], _MapGeometry] = {}
+
+    def __init__(self, data_root: str,
+                 layers: Sequence[str] = ('drivable_area', 'ped_crossing', 'walkway',
+                                          'divider'),
+                 bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
+                 resolution: float = 0.5, line_width: int = 2) -> None:
+        self.data_root = str(data_root)
+        self.layers = tuple(layers)
+        if not self.layers:
+            raise ValueError('layers must name at least one map layer')
+        known = set(MAP_POLYGON_LAYERS) | set(MAP_LINE_LAYERS) | set(COMPOSITE_LAYERS)
+        for layer in self.layers:
+            if layer not in known:
+                raise ValueError(f'unknown map layer {layer!r}; expected one of {sorted(known)}')
+        self.grid = BEVGrid(tuple(bev_range), resolution)
+        if int(line_width) < 1:
+            raise ValueError(f'line_width must be >= 1 pixel, got {line_width}')
+        self.line_width = int(line_width)
+        src = []
+        for layer in self.layers:
+            for s in COMPOSITE_LAYERS.get(layer, (layer,)):
+                if s not in src:
+                    src.append(s)
+        self.source_layers = tuple(src)
+
+    def _geometry(self, location: str) -> _MapGeometry:
+        key = (self.data_root, location, self.source_layers)
+        if key not in self._cache:
+            self._cache[key] = _MapGeometry(self.data_root, location, self.source_layers)
+        return self._cache[key]
+
+    def transform(self, results: dict) -> dict:
+        location = results.get('map_location')
+        if not location:
+            raise KeyError(f"results has no 'map_location' (sample {results.get('token', '?')}); "
+                           'create the info files with `python tools/create_data.py nuscenes` '
+                           '(it stores the log location per sample)')
+        for key in ('ego2global', 'lidar_points'):
+            if key not in results:
+                raise KeyError(f'GaussianLSSMapLayers needs results[{key!r}]')
+        if 'lidar2ego' not in results['lidar_points']:
+            raise KeyError("GaussianLSSMapLayers needs results['lidar_points']['lidar2ego']")
+        geo = self._geometry(str(location))
+        ego2global = np.asarray(results['ego2global'], dtype=np.float64)
+        lidar2global = ego2global @ np.asarray(results['lidar_points']['lidar2ego'],
+                                               dtype=np.float64)
+        aug = np.asarray(results.get('lidar_aug_matrix', np.eye(4)), dtype=np.float64)
+        global2bev = aug @ np.linalg.inv(lidar2global)  # (4, 4)
+        z_ground = float(ego2global[2, 3])
+        patch = self._patch(np.linalg.inv(global2bev), z_ground)
+
+        def to_cv2(xy: np.ndarray) -> np.ndarray:
+            hom = np.concatenate([xy, np.full((len(xy), 1), z_ground), np.ones((len(xy), 1))],
+                                 axis=1)
+            bev = hom @ global2bev.T
+            return self.grid.metric_to_cv2(bev[:, :2], shift=_SHIFT)
+
+        h, w = self.grid.shape
+        rasters = {}
+        for src in self.source_layers:
+            geoms, bboxes = geo.layers[src]
+            canvas = np.zeros((h, w), np.uint8)
+            if len(bboxes):
+                hit = np.nonzero((bboxes[:, 0] <= patch[2]) & (bboxes[:, 2] >= patch[0])
+                                 & (bboxes[:, 1] <= patch[3]) & (bboxes[:, 3] >= patch[1]))[0]
+            else:
+                hit = []
+            for i in hit:
+                if src in MAP_LINE_LAYERS:
+                    cv2.polylines(canvas, [to_cv2(geoms[i])], isClosed=False, color=1,
+                                  thickness=self.line_width, lineType=cv2.LINE_8, shift=_SHIFT)
+                else:
+                    # One fillPoly per polygon: its rule is even-odd over the given rings, which
+                    # cuts the holes; separate calls keep overlapping polygons filled.
+                    buf = np.zeros((h, w), np.uint8)
+                    cv2.fillPoly(buf, [to_cv2(r) for r in geoms[i]], 1, lineType=cv2.LINE_8,
+                                 shift=_SHIFT)
+                    canvas |= buf
+            rasters[src] = canvas
+        out = []
+        for layer in self.layers:
+            m = np.zeros((h, w), np.uint8)
+            for src in COMPOSITE_LAYERS.get(layer, (layer,)):
+                m |= rasters[src]
+            out.append(m)
+        results['gt_bev_map'] = np.stack(out)
+        results['bev_map_layers'] = list(self.layers)
+        results['bev_range'] = self.grid.bev_range
+        results['bev_resolution'] = self.grid.resolution
+        return results
+
+    def _patch(self, bev2global: np.ndarray, z_ground: float) -> tuple[float, ...]:
+        """Global axis-aligned box (x_min, y_min, x_max, y_max) covering the grid, +1 m."""
+        x0, y0, x1, y1 = self.grid.bev_range
+        # The ground lies at the LiDAR height below the sensor; take corners at several z so
+        # that the tilt of the LiDAR frame cannot shrink the box.
+        pts = np.array([[x, y, z, 1.0] for x in (x0, x1) for y in (y0, y1)
+                        for z in (-5.0, 0.0, 5.0)])
+        g = pts @ bev2global.T
+        margin = 1.0
+        return (g[:, 0].min() - margin, g[:, 1].min() - margin,
+                g[:, 0].max() + margin, g[:, 1].max() + margin)
+
+    def __repr__(self) -> str:
+        return (f'{self.__class__.__name__}(data_root={self.data_root!r}, layers={self.layers}, '
+                f'bev_range={self.grid.bev_range}, resolution={self.grid.resolution}, '
+                f'line_width={self.line_width})')
