@@ -34,7 +34,7 @@ import numpy as np
 
 __all__ = [
     'BEVGrid', 'image_aug_affine', 'affine3_to_aug4', 'project_points', 'bev_aug_matrix',
-    'transform_boxes_bev', 'box_bev_corners', 'check_bev_similarity',
+    'transform_boxes_bev', 'box_bev_corners', 'check_bev_similarity', 'fill_polygons',
 ]
 
 
@@ -303,3 +303,50 @@ def box_bev_corners(boxes: np.ndarray) -> np.ndarray:
                       np.stack([-half_l, -half_w], -1), np.stack([half_l, -half_w], -1)], axis=1)
     rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=1)  # (N, 2, 2)
     return np.einsum('nij,nkj->nki', rot, local) + b[:, None, :2]
+
+
+def fill_polygons(shape: tuple[int, int], rings: Sequence[np.ndarray],
+                  window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """Exact even-odd polygon fill: a pixel is set iff its centre lies inside.
+
+    cv2's ``fillPoly`` rounds edge positions to the nearest pixel (it also sets pixels up to
+    half a pixel outside the polygon), which would make targets and map layers depend on the
+    rasteriser rather than on the geometry; this fill has no such bias. All rings (exterior and
+    holes, of one or several polygons) are combined with the even-odd rule, so holes are cut.
+    A centre exactly on a left/bottom edge counts as inside, on a right/top edge as outside.
+
+    Args:
+        shape: ``(H, W)`` of the raster.
+        rings: closed or open rings, each (K, 2) continuous pixel coordinates ``(u, v)``
+            (pixel ``(r, c)`` has its centre at ``(c + 0.5, r + 0.5)``).
+        window: optional ``(r0, r1, c0, c1)`` sub-raster to fill (half-open); the result then
+            has shape ``(r1 - r0, c1 - c0)`` and covers those rows/columns.
+
+    Returns:
+        (H, W) (or window-sized) bool mask.
+    """
+    h, w = shape
+    r0, r1, c0, c1 = (0, h, 0, w) if window is None else window
+    out_h, out_w = max(r1 - r0, 0), max(c1 - c0, 0)
+    toggles = np.zeros((out_h, out_w + 1), np.int32)
+    if out_h == 0 or out_w == 0:
+        return np.zeros((out_h, out_w), bool)
+    v = np.arange(r0, r1) + 0.5  # row centres
+    for ring in rings:
+        p = np.asarray(ring, dtype=np.float64).reshape(-1, 2)
+        if len(p) < 3:
+            continue
+        a, b = p, np.roll(p, -1, axis=0)  # edges a -> b (closing edge included)
+        lo, hi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+        # crossing of row centre v with edge k: lo <= v < hi (horizontal edges never cross)
+        cross = (v[:, None] >= lo[None]) & (v[:, None] < hi[None])
+        rows, edges = np.nonzero(cross)
+        if len(rows) == 0:
+            continue
+        ea, eb = a[edges], b[edges]
+        t = (v[rows] - ea[:, 1]) / (eb[:, 1] - ea[:, 1])
+        x = ea[:, 0] + t * (eb[:, 0] - ea[:, 0])
+        # the first column whose centre is >= x toggles the parity
+        col = np.clip(np.ceil(x - 0.5).astype(np.int64) - c0, 0, out_w)
+        np.add.at(toggles, (rows, col), 1)
+    return (np.cumsum(toggles, axis=1)[:, :out_w] % 2).astype(bool)

@@ -28,6 +28,8 @@ SKY_ZENITH = np.array([200, 150, 95], np.float32)
 HAZE = np.array([200, 195, 190], np.float32)
 HAZE_DIST = 450.0          # m, e-folding distance of the haze
 MAX_GROUND = 400.0         # m, ground farther than this along the ray shows the horizon haze
+NEAR = 0.05               # m, near clipping plane of the cameras
+MIP_RES = 0.1              # m, texel size the fine texture level is made for
 SUN = np.array([0.45, 0.3, 0.84])
 SUN = SUN / np.linalg.norm(SUN)
 
@@ -47,10 +49,10 @@ class GroundTexture:
             raise ValueError(f'texture {texture.shape} and materials {materials.shape} differ')
         self.h, self.w = materials.shape
         self.res = float(res)
-        self.fine = texture.reshape(-1, 3)
-        coarse = cv2.resize(texture, (self.w // 4, self.h // 4), interpolation=cv2.INTER_AREA)
-        self.ch, self.cw = coarse.shape[:2]
-        self.coarse = coarse.reshape(-1, 3)
+        self.fine_img = np.ascontiguousarray(texture)
+        self.coarse_img = cv2.resize(texture, (self.w // 4, self.h // 4),
+                                     interpolation=cv2.INTER_AREA)
+        self.ch, self.cw = self.coarse_img.shape[:2]
         self.materials = materials.reshape(-1)
 
     def index(self, x: np.ndarray, y: np.ndarray, level: int = 0) -> np.ndarray:
@@ -208,7 +210,6 @@ class CameraModel:
 
     Args:
         sensor: the calibrated camera.
-        supersample_haze: unused placeholder kept false (one ray per pixel).
     """
 
     def __init__(self, sensor: Sensor) -> None:
@@ -222,31 +223,32 @@ class CameraModel:
         rot = quat_to_matrix(sensor.rotation)
         d = d @ rot.T
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        self.dx, self.dy, self.dz = (d[..., a].astype(np.float32) for a in range(3))
+        self.dx, self.dy, self.dz = (np.ascontiguousarray(d[..., a], np.float32)
+                                     for a in range(3))
         self.origin = np.asarray(sensor.translation, np.float64)
         self.ego2cam = np.linalg.inv(sensor.sensor2ego)
         # Ground hits (plane z = 0): t = -o_z / d_z for d_z < 0.
         with np.errstate(divide='ignore'):
             t = np.where(d[..., 2] < -1e-6, -self.origin[2] / d[..., 2], np.inf)
         ground = t < MAX_GROUND
-        self.ground_idx = np.flatnonzero(ground)
-        tg = t.reshape(-1)[self.ground_idx]
-        self.ground_x = (self.origin[0] + tg * d[..., 0].reshape(-1)[self.ground_idx])
-        self.ground_y = (self.origin[1] + tg * d[..., 1].reshape(-1)[self.ground_idx])
-        self.ground_t = tg.astype(np.float32)
-        # Texture level blend by ground footprint (m per pixel along the ray) and haze.
+        tg = np.where(ground, t, 0.0)
+        # Ego-frame ground points; pixels without ground get a point far outside any map.
+        self.ground_x = np.where(ground, self.origin[0] + tg * d[..., 0], -1e6).astype(np.float32)
+        self.ground_y = np.where(ground, self.origin[1] + tg * d[..., 1], -1e6).astype(np.float32)
+        # Texture level blend by ground footprint (m per pixel along the ray).
         footprint = tg * tg / (k[0, 0] * self.origin[2])
-        blend = np.clip((footprint / 0.1 - 1.5) / 3.0, 0.0, 1.0)
-        haze = 1.0 - np.exp(-tg / HAZE_DIST)
-        self.w_fine = ((1 - blend) * (1 - haze)).astype(np.float32)[:, None]
-        self.w_coarse = (blend * (1 - haze)).astype(np.float32)[:, None]
-        self.haze_add = (haze[:, None] * HAZE[None]).astype(np.float32)
-        # Sky: a gradient by elevation, haze near the horizon.
+        blend = np.where(ground, np.clip((footprint / MIP_RES - 1.5) / 3.0, 0.0, 1.0), 0.0)
+        self.w_fine = (1.0 - blend).astype(np.float32)
+        self.w_coarse = blend.astype(np.float32)
+        # Haze over the ground, sky (a gradient by elevation) elsewhere: one blend at the end.
+        haze = np.where(ground, 1.0 - np.exp(-tg / HAZE_DIST), 1.0)
         elev = np.clip(d[..., 2], 0.0, 1.0)[..., None] ** 0.6
         sky = SKY_HORIZON * (1 - elev) + SKY_ZENITH * elev
-        self.background = np.clip(sky, 0, 255).astype(np.uint8)
-        self.base_depth = np.full(h * w, np.inf, np.float32)
-        self.base_depth[self.ground_idx] = self.ground_t
+        over = np.where(ground[..., None], HAZE[None, None], sky)
+        self.overlay = np.clip(over, 0, 255).astype(np.uint8)
+        self.w_overlay = haze.astype(np.float32)
+        self.w_scene = (1.0 - haze).astype(np.float32)
+        self.base_depth = np.where(ground, t, np.inf).astype(np.float32)
 
     def project(self, pts_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Image points (N, 2) and camera depths (N,) of ego-frame points (N, 3)."""
@@ -255,10 +257,60 @@ class CameraModel:
         uv = (p @ self.sensor.intrinsic.T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
         return uv, z
 
+    def to_cam(self, pts_ego: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-frame coordinates of ego-frame points."""
+        return pts_ego @ self.ego2cam[:3, :3].T + self.ego2cam[:3, 3]
+
+
+def render_ground(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture) -> np.ndarray:
+    """(H, W, 3) uint8 image of the ground (bilinear texture, two levels) under haze, and sky.
+
+    A ground pixel's ego-frame hit point e maps to the global point R(yaw) e + t_ego, which
+    ``cv2.remap`` samples from the texture at texel coordinates (x / res - 0.5, y / res - 0.5).
+    """
+    c, s = np.float32(np.cos(ego_pose[2])), np.float32(np.sin(ego_pose[2]))
+    gx = cam.ground_x * c - cam.ground_y * s + np.float32(ego_pose[0])
+    gy = cam.ground_x * s + cam.ground_y * c + np.float32(ego_pose[1])
+    inv = np.float32(1.0 / tex.res)
+    mx, my = gx * inv - np.float32(0.5), gy * inv - np.float32(0.5)
+    fine = cv2.remap(tex.fine_img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    mx *= np.float32(0.25)
+    my *= np.float32(0.25)
+    mx -= np.float32(0.375)   # texel centres of the 4x coarser level
+    my -= np.float32(0.375)
+    coarse = cv2.remap(tex.coarse_img, mx, my, cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE)
+    ground = cv2.blendLinear(fine, coarse, cam.w_fine, cam.w_coarse)
+    return cv2.blendLinear(ground, cam.overlay, cam.w_scene, cam.w_overlay)
+
+
+def _clip_near(poly: np.ndarray, near: float = NEAR) -> np.ndarray:
+    """Clips a convex polygon (K, 3) in camera coordinates to z >= near (Sutherland-Hodgman)."""
+    out = []
+    k = len(poly)
+    for i in range(k):
+        a, b = poly[i], poly[(i + 1) % k]
+        ina, inb = a[2] >= near, b[2] >= near
+        if ina:
+            out.append(a)
+        if ina != inb:
+            out.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+# The 4 corners of the face on axis a: the other two axes' (lo, hi) index pairs, in order.
+_FACE_OTHER = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
+
 
 def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
                   objs: FrameObjects) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Renders one camera image at an ego pose.
+
+    Objects are drawn face by face: each face of a part that looks towards the camera is
+    clipped to the near plane, projected and rasterised (pixel centres inside the polygon);
+    each covered pixel's ray meets the face plane (axis a, coordinate q in the box frame) at
+    t = (q - o_a) / d_a, and the pixel takes the face where t beats the z-buffer. This equals
+    the slab test of ``render_camera_reference`` up to pixels on polygon edges.
 
     Args:
         cam: the camera.
@@ -273,22 +325,101 @@ def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
         own: (N,) int64 unoccluded projected pixel count of each object in this image.
     """
     w, h = cam.sensor.width, cam.sensor.height
-    c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
-    gx = ego_pose[0] + c * cam.ground_x - s * cam.ground_y
-    gy = ego_pose[1] + s * cam.ground_x + c * cam.ground_y
-    col = (tex.fine[tex.index(gx, gy)] * cam.w_fine + tex.coarse[tex.index(gx, gy, 1)]
-           * cam.w_coarse + cam.haze_add)
-    image = cam.background.reshape(-1, 3).copy()
-    image[cam.ground_idx] = np.clip(col, 0, 255).astype(np.uint8)
-    image = image.reshape(h, w, 3)
-    depth = cam.base_depth.copy().reshape(h, w)
+    image = render_ground(cam, ego_pose, tex).reshape(-1, 3)
+    depth = cam.base_depth.copy().reshape(-1)
+    ids = np.zeros(h * w, np.int32)
+    own = np.zeros(len(objs), np.int64)
+    kmat = cam.sensor.intrinsic
+    for n in range(len(objs)):
+        corners_cam = cam.to_cam(objs.corners(n))
+        if (corners_cam[:, 2] < NEAR).all():
+            continue
+        dist = np.linalg.norm(objs.corners(n) - cam.origin, axis=1)
+        t_lo, t_hi = np.float32(max(dist.min() * 0.5, 1e-3)), np.float32(dist.max() * 1.01)
+        c, s = np.cos(objs.yaw[n]), np.sin(objs.yaw[n])
+        o, _, _, _ = objs.local(n, cam.origin, np.zeros(1), np.zeros(1), np.zeros(1))
+        faces = []
+        for p, box in enumerate(objs.parts[n]):
+            for a in range(3):
+                if o[a] < box[2 * a]:
+                    side = 0
+                elif o[a] > box[2 * a + 1]:
+                    side = 1
+                else:
+                    continue
+                b0, b1 = _FACE_OTHER[a]
+                quad = np.zeros((4, 3))
+                quad[:, a] = box[2 * a + side]
+                quad[:, b0] = [box[2 * b0], box[2 * b0 + 1], box[2 * b0 + 1], box[2 * b0]]
+                quad[:, b1] = [box[2 * b1], box[2 * b1], box[2 * b1 + 1], box[2 * b1 + 1]]
+                ego = np.column_stack([objs.centre[n, 0] + c * quad[:, 0] - s * quad[:, 1],
+                                       objs.centre[n, 1] + s * quad[:, 0] + c * quad[:, 1],
+                                       quad[:, 2] + objs.z0[n]])
+                poly = _clip_near(cam.to_cam(ego))
+                if len(poly) < 3:
+                    continue
+                uv = (poly @ kmat.T)[:, :2] / poly[:, 2:3]
+                u0, v0 = max(int(np.floor(uv[:, 0].min())), 0), max(int(np.floor(uv[:, 1].min())), 0)
+                u1 = min(int(np.ceil(uv[:, 0].max())) + 1, w)
+                v1 = min(int(np.ceil(uv[:, 1].max())) + 1, h)
+                if u0 >= u1 or v0 >= v1:
+                    continue
+                faces.append((p, a, side, float(box[2 * a + side]), uv, u0, v0, u1, v1))
+        if not faces:
+            continue
+        ou0, ov0 = min(f[5] for f in faces), min(f[6] for f in faces)
+        ou1, ov1 = max(f[7] for f in faces), max(f[8] for f in faces)
+        obj_mask = np.zeros((ov1 - ov0, ou1 - ou0), np.uint8)
+        for p, a, side, q, uv, u0, v0, u1, v1 in faces:
+            mask = np.zeros((v1 - v0, u1 - u0), np.uint8)
+            # cv2 puts pixel centres on integers; ours are at +0.5. 4 fractional bits.
+            pts = np.round((uv - [u0 + 0.5, v0 + 0.5]) * 16).astype(np.int32)
+            cv2.fillConvexPoly(mask, pts, 1, lineType=cv2.LINE_8, shift=4)
+            rows, cols = np.nonzero(mask)
+            if len(rows) == 0:
+                continue
+            obj_mask[rows + (v0 - ov0), cols + (u0 - ou0)] = 1
+            idx = (rows + v0) * w + (cols + u0)
+            dx, dy, dz = cam.dx.reshape(-1)[idx], cam.dy.reshape(-1)[idx], cam.dz.reshape(-1)[idx]
+            lx = (c * dx + s * dy).astype(np.float32)
+            ly = (-s * dx + c * dy).astype(np.float32)
+            da = (lx, ly, dz)[a]
+            with np.errstate(divide='ignore', invalid='ignore'):
+                t = np.clip((np.float32(q) - o[a]) / da, t_lo, t_hi)
+            front = t < depth[idx]
+            if not front.any():
+                continue
+            idx, t = idx[front], t[front]
+            hx = o[0] + t * lx[front]
+            hy = o[1] + t * ly[front]
+            hz = o[2] + t * dz[front]
+            m = len(idx)
+            cols_bgr = shade_object(objs, n, np.full(m, p, np.int64),
+                                    np.full(m, 2 * a + side, np.int64), hx, hy, hz)
+            f = (1.0 - np.exp(-t / HAZE_DIST))[:, None]
+            cols_bgr = cols_bgr * (1 - f) + HAZE * f
+            depth[idx] = t
+            ids[idx] = n + 1
+            image[idx] = np.clip(cols_bgr, 0, 255).astype(np.uint8)
+        own[n] = int(obj_mask.sum())
+    return image.reshape(h, w, 3), ids.reshape(h, w), depth.reshape(h, w), own
+
+
+def render_camera_reference(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
+                            objs: FrameObjects) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                         np.ndarray]:
+    """The same image by an exhaustive slab test of every pixel in each object's projected
+    rectangle (slow; the ground truth ``render_camera`` is tested against)."""
+    w, h = cam.sensor.width, cam.sensor.height
+    image = render_ground(cam, ego_pose, tex)
+    depth = cam.base_depth.copy()
     ids = np.zeros((h, w), np.int32)
     own = np.zeros(len(objs), np.int64)
     for n in range(len(objs)):
         uv, z = cam.project(objs.corners(n))
-        if (z < 0.1).all():
+        if (z < NEAR).all():
             continue
-        if (z < 0.1).any():
+        if (z < NEAR).any():
             u0, v0, u1, v1 = 0, 0, w, h
         else:
             u0 = max(int(np.floor(uv[:, 0].min())), 0)

@@ -4,9 +4,9 @@ The targets of GaussianLSS/CVT (binary segmentation, centerness, offset to the o
 per-pixel visibility token), rasterised in mmdet3d's LiDAR frame on the grid of
 ``docs/architecture.md`` (row ``r`` <-> y, column ``c`` <-> x, pixel centre
 ``x = x_min + (c + 0.5) res``). Differences from the official code, which rasterises in an
-ego frame with x forward and integer-rounded box corners: here the frame is the (augmented)
-LiDAR frame, corners are drawn with sub-pixel precision (a pixel belongs to a box when its
-centre is inside the box footprint), and the pixel holding a box's centre is always marked, so
+ego frame with x forward and cv2-filled integer-rounded box corners: here the frame is the
+(augmented) LiDAR frame, a pixel belongs to a box exactly when its centre is inside the box
+footprint (:func:`..geometry.fill_polygons`), and the pixel holding a box's centre is always marked, so
 boxes thinner than a pixel (pedestrians at 0.5 m) still leave a target.
 
 For each group g and pixel p (pixel centre ``q_p`` in BEV pixel units):
@@ -23,12 +23,11 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
-import cv2
 import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import BEVGrid, box_bev_corners
+from ..geometry import BEVGrid, box_bev_corners, fill_polygons
 
 __all__ = ['GaussianLSSBEVTargets', 'rasterize_bev_targets', 'DEFAULT_BEV_GROUPS']
 
@@ -39,8 +38,6 @@ DEFAULT_BEV_GROUPS: dict[str, tuple[str, ...]] = {
     'vehicle': ('vehicle.',),
     'pedestrian': ('human.pedestrian.',),
 }
-
-_SHIFT = 8  # cv2 fixed-point bits for sub-pixel polygon filling
 
 
 def rasterize_bev_targets(boxes: np.ndarray, visibility: np.ndarray, grid: BEVGrid,
@@ -76,13 +73,10 @@ def rasterize_bev_targets(boxes: np.ndarray, visibility: np.ndarray, grid: BEVGr
         r0, r1 = max(int(np.floor(cv_.min())), 0), min(int(np.ceil(cv_.max())), h)
         if c0 >= c1 or r0 >= r1:
             continue
-        buf = np.zeros((r1 - r0, c1 - c0), np.uint8)
-        # cv2 draws with integer = pixel centre; local window origin at (c0, r0).
-        poly = np.round((corners_px[k] - [c0 + 0.5, r0 + 0.5]) * (1 << _SHIFT)).astype(np.int32)
-        cv2.fillPoly(buf, [poly], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        buf = fill_polygons((h, w), [corners_px[k]], window=(r0, r1, c0, c1))
         cc, rc = int(np.floor(centres_px[k, 0])), int(np.floor(centres_px[k, 1]))
         if r0 <= rc < r1 and c0 <= cc < c1:
-            buf[rc - r0, cc - c0] = 1
+            buf[rc - r0, cc - c0] = True
         rr, cols = np.nonzero(buf)
         if len(rr) == 0:
             continue

@@ -50,7 +50,7 @@ class GaussianLSSImageAug(BaseTransform):
         (newW, newH) = (round(W s), round(H s));  exact per-axis scales newW/W, newH/H are used
         crop_y = round((1 - bot_pct) * newH) - final_H   bot_pct ~ U(bot_pct_lim); test: mean
         crop_x = U(0, max(0, newW - final_W))  (integer);  test: centred
-        flip   ~ Bernoulli(0.5) if rand_flip;  test: no
+        flip   ~ Bernoulli(flip_prob) if rand_flip;  test: no
         rot    ~ U(rot_lim) degrees;            test: 0
 
     With ``bot_pct_lim=(0, 0)`` the crop keeps the bottom of the image (crops from the top).
@@ -66,6 +66,7 @@ class GaussianLSSImageAug(BaseTransform):
         bot_pct_lim: ``(low, high)`` fraction of the resized height cut from the bottom.
         rot_lim: ``(low, high)`` rotation range in degrees.
         rand_flip: random horizontal flips in training.
+        flip_prob: probability of a flip when ``rand_flip``.
         test_mode: deterministic (mean scale, centred crop, no flip, no rotation).
         interpolation: 'auto' (area when shrinking, bilinear otherwise), 'nearest',
             'bilinear', 'area' or 'bicubic' for the resize; rotations are bilinear.
@@ -76,7 +77,7 @@ class GaussianLSSImageAug(BaseTransform):
                  resize_lim: Sequence[float] | None = None,
                  bot_pct_lim: Sequence[float] = (0.0, 0.0),
                  rot_lim: Sequence[float] = (0.0, 0.0), rand_flip: bool = False,
-                 test_mode: bool = False, interpolation: str = 'auto',
+                 flip_prob: float = 0.5, test_mode: bool = False, interpolation: str = 'auto',
                  pad_value: float = 0.0) -> None:
         if len(final_size) != 2 or min(final_size) <= 0:
             raise ValueError(f'final_size must be (H, W) > 0, got {final_size!r}')
@@ -89,6 +90,9 @@ class GaussianLSSImageAug(BaseTransform):
             raise ValueError(f'bot_pct_lim must lie in [0, 1), got {bot_pct_lim!r}')
         self.rot_lim = _pair(rot_lim, 'rot_lim')
         self.rand_flip = bool(rand_flip)
+        if not 0.0 <= flip_prob <= 1.0:
+            raise ValueError(f'flip_prob must be in [0, 1], got {flip_prob}')
+        self.flip_prob = float(flip_prob)
         self.test_mode = bool(test_mode)
         if interpolation != 'auto' and interpolation not in _INTERP:
             raise ValueError(f"interpolation must be 'auto' or one of {sorted(_INTERP)}, "
@@ -115,7 +119,7 @@ class GaussianLSSImageAug(BaseTransform):
             crop_x = int(max(0, new_w - f_w) // 2)
         else:
             crop_x = int(np.random.randint(0, max(0, new_w - f_w) + 1))
-        flip = bool(self.rand_flip and not self.test_mode and np.random.rand() < 0.5)
+        flip = bool(self.rand_flip and not self.test_mode and np.random.rand() < self.flip_prob)
         rot = 0.0 if self.test_mode else float(np.random.uniform(*self.rot_lim))
         return dict(resized_shape=(new_h, new_w), scale=(new_w / width, new_h / height),
                     crop=(crop_x, crop_y), flip=flip, rotate=rot)

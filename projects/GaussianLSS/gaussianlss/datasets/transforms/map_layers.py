@@ -10,7 +10,8 @@ arrays), mapped from global to the augmented LiDAR frame and drawn with cv2 on t
 where ``z_ground`` is the z of the ego pose (nuScenes ego poses lie on the ground, z = 0), so a
 map point is the ground point under it; its (x, y) in the augmented LiDAR frame gives the BEV
 pixel. A pixel of a polygon layer is set when its centre lies inside a polygon (holes are
-cut out); line layers are drawn ``line_width`` pixels wide.
+cut out, :func:`..geometry.fill_polygons`); line layers are drawn ``line_width`` pixels wide
+with ``cv2.polylines``.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import BEVGrid
+from ..geometry import BEVGrid, fill_polygons
 
 __all__ = ['GaussianLSSMapLayers', 'MAP_POLYGON_LAYERS', 'MAP_LINE_LAYERS', 'map_file_path']
 
@@ -151,13 +152,12 @@ class GaussianLSSMapLayers(BaseTransform):
         aug = np.asarray(results.get('lidar_aug_matrix', np.eye(4)), dtype=np.float64)
         global2bev = aug @ np.linalg.inv(lidar2global)  # (4, 4)
         z_ground = float(ego2global[2, 3])
-        patch = self._patch(np.linalg.inv(global2bev), z_ground)
+        patch = self._patch(np.linalg.inv(global2bev))
 
-        def to_cv2(xy: np.ndarray) -> np.ndarray:
+        def to_bev(xy: np.ndarray) -> np.ndarray:
             hom = np.concatenate([xy, np.full((len(xy), 1), z_ground), np.ones((len(xy), 1))],
                                  axis=1)
-            bev = hom @ global2bev.T
-            return self.grid.metric_to_cv2(bev[:, :2], shift=_SHIFT)
+            return (hom @ global2bev.T)[:, :2]
 
         h, w = self.grid.shape
         rasters = {}
@@ -171,15 +171,14 @@ class GaussianLSSMapLayers(BaseTransform):
                 hit = []
             for i in hit:
                 if src in MAP_LINE_LAYERS:
-                    cv2.polylines(canvas, [to_cv2(geoms[i])], isClosed=False, color=1,
+                    pts = self.grid.metric_to_cv2(to_bev(geoms[i]), shift=_SHIFT)
+                    cv2.polylines(canvas, [pts], isClosed=False, color=1,
                                   thickness=self.line_width, lineType=cv2.LINE_8, shift=_SHIFT)
                 else:
-                    # One fillPoly per polygon: its rule is even-odd over the given rings, which
-                    # cuts the holes; separate calls keep overlapping polygons filled.
-                    buf = np.zeros((h, w), np.uint8)
-                    cv2.fillPoly(buf, [to_cv2(r) for r in geoms[i]], 1, lineType=cv2.LINE_8,
-                                 shift=_SHIFT)
-                    canvas |= buf
+                    # Even-odd over one polygon's rings cuts its holes; polygons are filled one
+                    # by one so that overlapping polygons stay filled.
+                    rings = [self.grid.metric_to_pixel(to_bev(r)) for r in geoms[i]]
+                    canvas |= fill_polygons((h, w), rings).astype(np.uint8)
             rasters[src] = canvas
         out = []
         for layer in self.layers:
@@ -193,7 +192,7 @@ class GaussianLSSMapLayers(BaseTransform):
         results['bev_resolution'] = self.grid.resolution
         return results
 
-    def _patch(self, bev2global: np.ndarray, z_ground: float) -> tuple[float, ...]:
+    def _patch(self, bev2global: np.ndarray) -> tuple[float, ...]:
         """Global axis-aligned box (x_min, y_min, x_max, y_max) covering the grid, +1 m."""
         x0, y0, x1, y1 = self.grid.bev_range
         # The ground lies at the LiDAR height below the sensor; take corners at several z so

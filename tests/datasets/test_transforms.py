@@ -1,0 +1,464 @@
+"""Pipeline transforms on data the tests make: camera geometry, BEV augmentation, targets, maps."""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from glss_data_helpers import blob_centroid, blob_image, front_camera, write_map
+from matplotlib.path import Path as MplPath
+from mmdet3d.registry import TRANSFORMS
+from mmdet3d.structures import LiDARInstance3DBoxes
+
+from projects.GaussianLSS.gaussianlss.datasets.geometry import (BEVGrid, bev_aug_matrix,
+                                                                box_bev_corners, project_points)
+from projects.GaussianLSS.gaussianlss.datasets.transforms.bev_targets import \
+    rasterize_bev_targets
+
+
+def build(cfg: dict):
+    return TRANSFORMS.build(cfg)
+
+
+# ----------------------------------------------------------------------------- loading
+def _write_views(tmp_path, n=2, size=(450, 800)):
+    k, e = front_camera(size[1], size[0])
+    images = {}
+    for i in range(n):
+        path = tmp_path / f'cam{i}.jpg'
+        img = np.full((*size, 3), 40 * (i + 1), np.uint8)
+        assert cv2.imwrite(str(path), img)
+        images[f'CAM_{i}'] = dict(img_path=str(path), cam2img=k.tolist(), lidar2cam=e.tolist())
+    return images, k, e
+
+
+def test_load_images_and_matrices(tmp_path):
+    images, k, e = _write_views(tmp_path, n=3)
+    res = build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images, token='t'))
+    assert len(res['img']) == 3 and res['img'][0].shape == (450, 800, 3)
+    assert res['img'][0].dtype == np.uint8 and int(res['img'][2][0, 0, 0]) == 120
+    k4 = np.eye(4)
+    k4[:3, :3] = k
+    for key, shape in (('cam2img', (3, 4, 4)), ('lidar2cam', (3, 4, 4)),
+                       ('lidar2img', (3, 4, 4)), ('img_aug_matrix', (3, 4, 4)),
+                       ('lidar_aug_matrix', (4, 4))):
+        assert res[key].shape == shape, key
+    np.testing.assert_allclose(res['lidar2img'][1], k4 @ e)
+    np.testing.assert_allclose(res['img_aug_matrix'], np.tile(np.eye(4), (3, 1, 1)))
+    np.testing.assert_allclose(res['cam2lidar'][0] @ e, np.eye(4), atol=1e-12)
+    assert res['cam_names'] == ['CAM_0', 'CAM_1', 'CAM_2'] and res['num_views'] == 3
+    ordered = build(dict(type='LoadGaussianLSSMultiViewImages',
+                         camera_order=['CAM_2', 'CAM_0']))(dict(images=images))
+    assert ordered['cam_names'] == ['CAM_2', 'CAM_0'] and int(ordered['img'][0][0, 0, 0]) == 120
+
+
+def test_load_missing_image_names_file(tmp_path):
+    images, _, _ = _write_views(tmp_path)
+    images['CAM_1']['img_path'] = str(tmp_path / 'nope.jpg')
+    with pytest.raises(FileNotFoundError, match=r"CAM_1.*nope\.jpg"):
+        build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images))
+
+
+def test_load_corrupt_image_names_file(tmp_path):
+    images, _, _ = _write_views(tmp_path)
+    (tmp_path / 'cam0.jpg').write_bytes(b'this is not a jpeg at all')
+    with pytest.raises(OSError, match=r"CAM_0.*cannot be decoded.*cam0\.jpg"):
+        build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images))
+    data = (tmp_path / 'cam1.jpg').read_bytes()
+    (tmp_path / 'cam1.jpg').write_bytes(data[:len(data) // 2])  # truncated JPEG
+    images['CAM_0'] = images['CAM_1']
+    with pytest.raises(OSError, match=r"truncated.*cam1\.jpg"):
+        build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images))
+
+
+@pytest.mark.parametrize('key', ['cam2img', 'lidar2cam', 'img_path'])
+def test_load_missing_calibration_names_key(tmp_path, key):
+    images, _, _ = _write_views(tmp_path)
+    del images['CAM_1'][key]
+    with pytest.raises(KeyError, match=rf"{key}.*CAM_1.*sample tok"):
+        build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images, token='tok'))
+    images, _, _ = _write_views(tmp_path)
+    images['CAM_0']['cam2img'] = [[1.0, 0.0], [0.0, 1.0]]
+    with pytest.raises(ValueError, match=r"cam2img.*CAM_0.*3x3"):
+        build(dict(type='LoadGaussianLSSMultiViewImages'))(dict(images=images))
+    with pytest.raises(KeyError, match=r"CAM_9.*missing"):
+        build(dict(type='LoadGaussianLSSMultiViewImages', camera_order=['CAM_9']))(
+            dict(images=images))
+
+
+# ------------------------------------------------------------------- image augmentation
+POINT = np.array([[2.3, 14.0, 0.4]])  # LiDAR metres, in front of front_camera()
+
+AUGS = {
+    'resize': dict(final_size=(225, 400), resize_lim=(0.5, 0.5)),
+    'resize_fit_width': dict(final_size=(224, 480)),
+    'crop': dict(final_size=(300, 500), resize_lim=(1.0, 1.0), bot_pct_lim=(0.1, 0.1)),
+    'flip': dict(final_size=(450, 800), resize_lim=(1.0, 1.0), rand_flip=True, flip_prob=1.0),
+    'rotate': dict(final_size=(450, 800), resize_lim=(1.0, 1.0), rot_lim=(12.0, 12.0)),
+    'all': dict(final_size=(256, 704), resize_lim=(0.9, 0.9), bot_pct_lim=(0.05, 0.05),
+                rot_lim=(-7.0, -7.0), rand_flip=True, flip_prob=1.0),
+    'bevdet_random': dict(final_size=(256, 704), resize_lim=(0.38, 0.55), rot_lim=(-5.4, 5.4),
+                          rand_flip=True),
+}
+
+
+@pytest.mark.parametrize('name', list(AUGS))
+def test_image_aug_keeps_projection(name):
+    """The augmented matrix projects a 3D point onto the warped blob drawn at its pixel."""
+    np.random.seed(3)
+    k, e = front_camera()
+    k4 = np.eye(4)
+    k4[:3, :3] = k
+    l2i = k4 @ e
+    uv0, depth = project_points(POINT, l2i)
+    assert depth[0] > 0
+    img = blob_image(450, 800, tuple(uv0[0]), sigma=5.0)
+    res = dict(img=[img, img.copy()], img_aug_matrix=np.tile(np.eye(4), (2, 1, 1)))
+    aug = build(dict(type='GaussianLSSImageAug', **AUGS[name]))
+    res = aug(res)
+    assert res['img'][0].shape[:2] == tuple(AUGS[name]['final_size'])
+    for v in range(2):
+        uv, _ = project_points(POINT, l2i, res['img_aug_matrix'][v])
+        got = blob_centroid(res['img'][v])
+        assert np.hypot(got[0] - uv[0, 0], got[1] - uv[0, 1]) < 0.25, (name, got, uv)
+    if name == 'flip':
+        assert all(p['flip'] for p in res['img_aug_params'])
+
+
+def test_image_aug_composes_with_previous_matrix():
+    np.random.seed(0)
+    k, e = front_camera()
+    k4 = np.eye(4)
+    k4[:3, :3] = k
+    l2i = k4 @ e
+    uv0, _ = project_points(POINT, l2i)
+    res = dict(img=[blob_image(450, 800, tuple(uv0[0]), sigma=5.0)],
+               img_aug_matrix=np.eye(4)[None])
+    res = build(dict(type='GaussianLSSImageAug', final_size=(400, 700), resize_lim=(0.95, 0.95),
+                     rot_lim=(5.0, 5.0)))(res)
+    res = build(dict(type='GaussianLSSImageAug', final_size=(300, 600), resize_lim=(0.8, 0.8),
+                     rand_flip=True, flip_prob=1.0))(res)
+    uv, _ = project_points(POINT, l2i, res['img_aug_matrix'][0])
+    got = blob_centroid(res['img'][0])
+    assert np.hypot(got[0] - uv[0, 0], got[1] - uv[0, 1]) < 0.3
+
+
+@pytest.mark.parametrize('size,scale,top', [((224, 480), 0.3, 46), ((448, 800), 0.5, 2)])
+def test_image_aug_paper_settings(size, scale, top):
+    """1600x900 -> fit the width, crop from the top (GaussianLSS/CVT)."""
+    img = np.zeros((900, 1600, 3), np.uint8)
+    img[-4:] = 255  # the bottom rows must survive the crop
+    aug = build(dict(type='GaussianLSSImageAug', final_size=size, test_mode=True))
+    res = aug(dict(img=[img], img_aug_matrix=np.eye(4)[None]))
+    expected = np.eye(4)
+    expected[0, 0] = expected[1, 1] = scale
+    expected[1, 3] = -top
+    np.testing.assert_allclose(res['img_aug_matrix'][0], expected, atol=1e-12)
+    assert res['img'][0].shape == (*size, 3) and res['img'][0][-1].mean() > 200
+
+
+def test_image_aug_test_mode_is_deterministic():
+    img = (np.random.RandomState(0).rand(900, 1600, 3) * 255).astype(np.uint8)
+    cfg = dict(type='GaussianLSSImageAug', final_size=(256, 704), resize_lim=(0.38, 0.55),
+               rot_lim=(-5.4, 5.4), rand_flip=True, test_mode=True)
+    a = build(cfg)(dict(img=[img], img_aug_matrix=np.eye(4)[None]))
+    b = build(cfg)(dict(img=[img], img_aug_matrix=np.eye(4)[None]))
+    np.testing.assert_array_equal(a['img'][0], b['img'][0])
+    np.testing.assert_array_equal(a['img_aug_matrix'], b['img_aug_matrix'])
+    p = a['img_aug_params'][0]
+    assert not p['flip'] and p['rotate'] == 0.0 and p['scale'][0] == pytest.approx(0.465)
+
+
+def test_image_aug_bad_arguments():
+    with pytest.raises(ValueError, match='final_size'):
+        build(dict(type='GaussianLSSImageAug', final_size=(0, 10)))
+    with pytest.raises(ValueError, match='resize_lim'):
+        build(dict(type='GaussianLSSImageAug', resize_lim=(0.5, 0.4)))
+    with pytest.raises(KeyError, match='LoadGaussianLSSMultiViewImages'):
+        build(dict(type='GaussianLSSImageAug'))(dict())
+
+
+# --------------------------------------------------------------------- BEV augmentation
+def _boxes(arr) -> LiDARInstance3DBoxes:
+    arr = np.asarray(arr, dtype=np.float32)
+    return LiDARInstance3DBoxes(torch.from_numpy(arr), box_dim=arr.shape[1],
+                                origin=(0.5, 0.5, 0.5))
+
+
+BOXES = [[10.0, -20.0, -1.0, 4.5, 1.9, 1.6, 0.3, 1.0, 2.0],
+         [-7.3, 12.2, -0.8, 0.7, 0.6, 1.7, -2.0, 0.0, 0.5],
+         [25.1, 30.4, -1.2, 10.0, 2.5, 3.5, 1.2, -3.0, 0.0]]
+
+BEV_AUGS = {
+    'rotate': dict(rot_range=(0.7, 0.7)),
+    'scale': dict(scale_ratio_range=(1.2, 1.2)),
+    'translate': dict(translation_std=(1.0, 1.0, 0.2)),
+    'flip_x': dict(flip_x_prob=1.0),
+    'flip_y': dict(flip_y_prob=1.0),
+    'all': dict(rot_range=(-0.5, 0.5), scale_ratio_range=(0.9, 1.1),
+                translation_std=(0.5, 0.5, 0.1), flip_x_prob=0.5, flip_y_prob=1.0),
+}
+
+
+@pytest.mark.parametrize('name', list(BEV_AUGS))
+def test_bev_aug_moves_boxes_and_keeps_projection(name):
+    np.random.seed(5)
+    boxes = _boxes(BOXES)
+    corners0 = boxes.corners.numpy().reshape(-1, 3)
+    centres0 = boxes.gravity_center.numpy()
+    res = build(dict(type='GaussianLSSBEVAug', **BEV_AUGS[name]))(
+        dict(gt_bboxes_3d=boxes, lidar_aug_matrix=np.eye(4)))
+    m = res['lidar_aug_matrix']
+    hom = lambda p: np.concatenate([p, np.ones((len(p), 1))], 1)  # noqa: E731
+    # The augmented boxes are the original boxes mapped by lidar_aug_matrix.
+    new = res['gt_bboxes_3d']
+    np.testing.assert_allclose(new.gravity_center.numpy(), (hom(centres0) @ m.T)[:, :3],
+                               atol=1e-4)
+    want = (hom(corners0) @ m.T)[:, :3].reshape(-1, 8, 3)
+    got = new.corners.numpy()
+    for b in range(len(BOXES)):
+        d = np.linalg.norm(got[b][:, None] - want[b][None], axis=-1)
+        assert d.min(axis=1).max() < 1e-3  # same corner set (flips reorder corners)
+    vel = np.asarray(BOXES)[:, 7:9] @ m[:2, :2].T
+    np.testing.assert_allclose(new.tensor[:, 7:9].numpy(), vel, atol=1e-5)
+    # A point of the augmented frame projects where the original point projected.
+    k, e = front_camera()
+    k4 = np.eye(4)
+    k4[:3, :3] = k
+    uv0, d0 = project_points(POINT, k4 @ e)
+    p_aug = (hom(POINT) @ m.T)[:, :3]
+    uv1, d1 = project_points(p_aug, k4 @ e, None, m)
+    np.testing.assert_allclose(uv1, uv0, atol=1e-9)
+    np.testing.assert_allclose(d1, d0, atol=1e-9)
+
+
+def test_bev_aug_composes_and_test_mode_identity():
+    res = dict(gt_bboxes_3d=_boxes(BOXES), lidar_aug_matrix=bev_aug_matrix(rotation=0.2))
+    out = build(dict(type='GaussianLSSBEVAug', rot_range=(0.3, 0.3)))(res)
+    np.testing.assert_allclose(out['lidar_aug_matrix'], bev_aug_matrix(rotation=0.5), atol=1e-12)
+    out = build(dict(type='GaussianLSSBEVAug', rot_range=(0.3, 0.3), test_mode=True))(
+        dict(gt_bboxes_3d=_boxes(BOXES)))
+    np.testing.assert_allclose(out['lidar_aug_matrix'], np.eye(4))
+    with pytest.raises(ValueError, match='flip_x_prob'):
+        build(dict(type='GaussianLSSBEVAug', flip_x_prob=2.0))
+
+
+# -------------------------------------------------------------------------- BEV targets
+def test_bev_targets_layout_and_values():
+    grid = BEVGrid()
+    # A 4 m x 2 m box at x = 10.1, y = -20.1, heading along x.
+    t = rasterize_bev_targets(np.array([[10.1, -20.1, 0.0, 4.0, 2.0, 1.5, 0.0]]),
+                              np.array([3]), grid)
+    rows, cols = np.nonzero(t['seg'])
+    # pixel (r, c) centre: x = -50 + (c + .5) .5, y = -50 + (r + .5) .5
+    xs, ys = -50 + (cols + 0.5) * 0.5, -50 + (rows + 0.5) * 0.5
+    assert xs.min() > 8.1 and xs.max() < 12.1 and ys.min() > -21.1 and ys.max() < -19.1
+    assert len(rows) == 8 * 4  # 4 m / 0.5 by 2 m / 0.5
+    assert set(t['visibility'][rows, cols]) == {3} and t['visibility'].sum() == 3 * 32
+    # offsets point at the centre in pixels: centre u = (10.1 + 50) / .5 = 120.2
+    np.testing.assert_allclose(t['offset'][0, rows, cols], 120.2 - (cols + 0.5), atol=1e-5)
+    np.testing.assert_allclose(t['offset'][1, rows, cols], 59.8 - (rows + 0.5), atol=1e-5)
+    r, c = 59, 120  # the pixel holding the centre
+    assert t['center'][r, c] == pytest.approx(math.exp(-(0.3 ** 2 + 0.3 ** 2) / 2), rel=1e-5)
+    assert t['center'].max() == t['center'][r, c]
+    assert t['seg'][~(t['seg'] > 0)].sum() == 0 and t['center'][t['seg'] == 0].max() == 0
+
+
+def test_bev_targets_overlap_nearest_centre_and_tiny_boxes():
+    grid = BEVGrid((-10, -10, 10, 10), 0.5)
+    boxes = np.array([[0.0, 0.0, 0, 6.0, 2.0, 1, 0.0], [2.0, 0.0, 0, 2.0, 2.0, 1, 0.0],
+                      [5.1, 5.1, 0, 0.2, 0.2, 1, 0.0]])  # the last one covers no pixel centre
+    t = rasterize_bev_targets(boxes, np.array([1, 4, 2]), grid)
+    # pixel at x = 2.25, y = 0.25 is nearer the second box's centre
+    c, r = int((2.25 + 10) / 0.5), int((0.25 + 10) / 0.5)
+    assert t['visibility'][r, c] == 4
+    assert t['offset'][0, r, c] == pytest.approx((2.0 + 10) / 0.5 - (c + 0.5))
+    c2 = int((-2.25 + 10) / 0.5)
+    assert t['visibility'][r, c2] == 1
+    ct, rt = int((5.1 + 10) / 0.5), int((5.1 + 10) / 0.5)
+    assert t['seg'][rt, ct] == 1 and t['visibility'][rt, ct] == 2
+    assert t['seg'].sum() == 12 * 4 + 1
+
+
+def test_bev_targets_transform_groups_and_errors():
+    res = dict(gt_bboxes_3d=_boxes(BOXES),
+               gt_category_names=np.array(['vehicle.car', 'human.pedestrian.adult',
+                                           'movable_object.barrier']),
+               gt_visibility=np.array([4, 2, 1]))
+    out = build(dict(type='GaussianLSSBEVTargets'))(res)
+    assert out['gt_bev_seg'].shape == (2, 200, 200) and out['gt_bev_offset'].shape == (2, 2, 200,
+                                                                                       200)
+    assert out['bev_target_groups'] == ['vehicle', 'pedestrian']
+    assert set(np.unique(out['gt_bev_visibility'][0])) == {0, 4}
+    assert set(np.unique(out['gt_bev_visibility'][1])) == {0, 2}
+    # the barrier is in no group
+    c, r = int((25.1 + 50) / 0.5), int((30.4 + 50) / 0.5)
+    assert out['gt_bev_seg'][:, r, c].sum() == 0
+    res['gt_visibility'] = np.array([4, 2])
+    with pytest.raises(ValueError, match='box filter'):
+        build(dict(type='GaussianLSSBEVTargets'))(res)
+    with pytest.raises(KeyError, match='gt_category_names'):
+        build(dict(type='GaussianLSSBEVTargets'))(dict(gt_bboxes_3d=_boxes(BOXES)))
+    with pytest.raises(ValueError, match='multiple of resolution'):
+        build(dict(type='GaussianLSSBEVTargets', bev_range=(-50, -50, 50, 50.2)))
+
+
+# ----------------------------------------------------------------------------- map layers
+EGO2GLOBAL = np.array([[math.cos(0.5), -math.sin(0.5), 0, 600.0],
+                       [math.sin(0.5), math.cos(0.5), 0, 900.0], [0, 0, 1, 0], [0, 0, 0, 1]])
+LIDAR2EGO = np.array([[0.0, 1.0, 0, 0.94], [-1.0, 0.0, 0, 0.0], [0, 0, 1, 1.84], [0, 0, 0, 1]])
+
+
+def _global_of_bev(points_bev: np.ndarray, aug: np.ndarray) -> np.ndarray:
+    hom = np.concatenate([points_bev, np.full((len(points_bev), 1), -1.84),
+                          np.ones((len(points_bev), 1))], 1)
+    return (hom @ np.linalg.inv(aug).T @ (EGO2GLOBAL @ LIDAR2EGO).T)[:, :2]
+
+
+def _map_fixture(tmp_path):
+    c = EGO2GLOBAL[:2, 3]
+    square = c + np.array([[-30.3, -20.3], [25.1, -20.3], [25.1, 18.7], [-30.3, 18.7]])
+    hole = c + np.array([[-5.2, -5.2], [5.3, -5.2], [5.3, 5.3], [-5.2, 5.3]])
+    cross = c + np.array([[30.2, 30.2], [40.1, 30.2], [40.1, 35.1], [30.2, 35.1]])
+    walk = c + np.array([[-45.1, 30.1], [-35.3, 30.1], [-35.3, 44.2], [-45.1, 44.2]])
+    line = c + np.array([[-40.2, -40.3], [40.3, -30.1]])
+    write_map(tmp_path, polygons=[(square, [hole]), (cross, []), (walk, [])], lines=[line],
+              layer_of_polygon=['drivable_area', 'ped_crossing', 'walkway'],
+              layer_of_line=['road_divider'])
+    return dict(drivable_area=(square, hole), ped_crossing=cross, walkway=walk, divider=line)
+
+
+def _map_results(aug=np.eye(4)):
+    return dict(map_location='singapore-onenorth', ego2global=EGO2GLOBAL,
+                lidar_points=dict(lidar2ego=LIDAR2EGO), lidar_aug_matrix=aug, token='s')
+
+
+def _check_polygon_raster(raster, exterior, holes, aug, grid):
+    centres = grid.pixel_centers().reshape(-1, 2)
+    g = _global_of_bev(centres, aug)
+    inside = MplPath(exterior).contains_points(g)
+    for h in holes:
+        inside &= ~MplPath(h).contains_points(g)
+    # ignore pixels whose centre is within half a pixel of an edge (rasteriser ties)
+    from shapely.geometry import Point, Polygon
+    poly = Polygon(exterior, holes)
+    got = raster.reshape(-1).astype(bool)
+    bad = np.nonzero(got != inside)[0]
+    for i in bad:
+        assert poly.boundary.distance(Point(g[i])) < 0.5 * grid.resolution + 1e-6
+    assert inside.sum() > 50
+
+
+@pytest.mark.parametrize('aug', [np.eye(4), bev_aug_matrix(rotation=0.4, scale=1.1,
+                                                           translation=(3.0, -2.0, 0.0),
+                                                           flip_y=True)])
+def test_map_layers_match_geometry(tmp_path, aug):
+    geo = _map_fixture(tmp_path)
+    tf = build(dict(type='GaussianLSSMapLayers', data_root=str(tmp_path)))
+    out = tf(_map_results(aug))
+    assert out['gt_bev_map'].shape == (4, 200, 200) and out['gt_bev_map'].dtype == np.uint8
+    assert out['bev_map_layers'] == ['drivable_area', 'ped_crossing', 'walkway', 'divider']
+    grid = tf.grid
+    _check_polygon_raster(out['gt_bev_map'][0], geo['drivable_area'][0],
+                          [geo['drivable_area'][1]], aug, grid)
+    _check_polygon_raster(out['gt_bev_map'][1], geo['ped_crossing'], [], aug, grid)
+    _check_polygon_raster(out['gt_bev_map'][2], geo['walkway'], [], aug, grid)
+    # divider: every set pixel lies within ~line_width pixels of the line, and the line is
+    # continuous across the grid
+    from shapely.geometry import LineString, Point
+    line = LineString(geo['divider'])
+    rr, cc = np.nonzero(out['gt_bev_map'][3])
+    centres = grid.pixel_centers()[rr, cc]
+    g = _global_of_bev(centres, aug)
+    scale = np.sqrt(abs(np.linalg.det(aug[:2, :2])))
+    dist_px = np.array([line.distance(Point(p)) for p in g]) * scale / grid.resolution
+    assert dist_px.max() < 2.0 and len(rr) > 150
+
+
+def test_map_layers_follow_bev_rotation_exactly(tmp_path):
+    """A 90 degree BEV rotation permutes pixel centres: maps and targets rotate with it."""
+    _map_fixture(tmp_path)
+    rot = bev_aug_matrix(rotation=math.pi / 2)
+    res0 = _map_results()
+    res0.update(gt_bboxes_3d=_boxes(BOXES), gt_category_names=np.array(['vehicle.car'] * 3),
+                gt_visibility=np.array([1, 2, 3]))
+    res1 = dict(res0, lidar_aug_matrix=np.eye(4), gt_bboxes_3d=_boxes(BOXES))
+    res1 = build(dict(type='GaussianLSSBEVAug', rot_range=(math.pi / 2, math.pi / 2)))(res1)
+    np.testing.assert_allclose(res1['lidar_aug_matrix'], rot, atol=1e-12)
+    stages = [dict(type='GaussianLSSMapLayers', data_root=str(tmp_path)),
+              dict(type='GaussianLSSBEVTargets')]
+    for cfg in stages:
+        res0, res1 = build(cfg)(res0), build(cfg)(res1)
+    w = 200
+    r, c = np.mgrid[0:w, 0:w]
+    # (x, y) -> (-y, x): pixel (r, c) -> (r' = c, c' = W - 1 - r)
+    for key in ('gt_bev_map', 'gt_bev_seg', 'gt_bev_visibility'):
+        a0, a1 = res0[key], res1[key]
+        mismatch = (a1[:, c, w - 1 - r] != a0).mean()
+        assert mismatch < 2e-3, (key, mismatch)
+    assert res0['gt_bev_seg'].sum() > 0 and res0['gt_bev_map'][0].sum() > 0
+    # offsets rotate with the frame: (du, dv) -> (-dv, du)
+    m = res0['gt_bev_seg'][0] > 0
+    o0 = res0['gt_bev_offset'][0][:, m]
+    o1 = res1['gt_bev_offset'][0][:, c[m], w - 1 - r[m]]
+    np.testing.assert_allclose(o1, np.stack([-o0[1], o0[0]]), atol=1e-4)
+
+
+def test_map_layers_errors(tmp_path):
+    tf = build(dict(type='GaussianLSSMapLayers', data_root=str(tmp_path)))
+    with pytest.raises(FileNotFoundError, match=r'maps/expansion/singapore-onenorth\.json.*'
+                                                r'map expansion'):
+        tf(_map_results())
+    with pytest.raises(KeyError, match='map_location'):
+        tf(dict(_map_results(), map_location=None))
+    with pytest.raises(ValueError, match='unknown map layer'):
+        build(dict(type='GaussianLSSMapLayers', data_root='x', layers=('roads',)))
+
+
+# ------------------------------------------------------------------------------ packing
+def test_full_pipeline_packs_documented_shapes(tmp_path):
+    _map_fixture(tmp_path)
+    images, _, _ = _write_views(tmp_path, n=6, size=(900, 1600))
+    ann = dict(gt_bboxes_3d=_boxes(BOXES), gt_labels_3d=np.array([0, 7, 9]),
+               visibility=np.array([4, 3, 1]),
+               category_name=np.array(['vehicle.car', 'human.pedestrian.adult',
+                                       'movable_object.barrier']))
+    res = dict(_map_results(), images=images, ann_info=ann, sample_idx=0)
+    pipeline = [dict(type='LoadGaussianLSSMultiViewImages'),
+                dict(type='LoadGaussianLSSAnnotations3D'),
+                dict(type='GaussianLSSImageAug', final_size=(224, 480)),
+                dict(type='GaussianLSSBEVAug', rot_range=(-0.3, 0.3), flip_y_prob=0.5),
+                dict(type='GaussianLSSBEVTargets'),
+                dict(type='GaussianLSSMapLayers', data_root=str(tmp_path)),
+                dict(type='PackGaussianLSSInputs')]
+    for cfg in pipeline:
+        res = build(cfg)(res)
+    img = res['inputs']['img']
+    assert img.shape == (6, 3, 224, 480) and img.dtype == torch.uint8
+    ds = res['data_samples']
+    bev = ds.gt_bev
+    assert bev.seg.shape == (2, 200, 200) and bev.seg.dtype == torch.float32
+    assert bev.center.shape == (2, 200, 200)
+    assert bev.offset.shape == (4, 200, 200)
+    assert bev.visibility.shape == (2, 200, 200) and bev.visibility.dtype == torch.int64
+    assert bev.map.shape == (4, 200, 200)
+    for key in ('cam2img', 'lidar2cam', 'lidar2img', 'img_aug_matrix', 'cam2lidar'):
+        assert ds.metainfo[key].shape == (6, 4, 4), key
+    assert ds.metainfo['lidar_aug_matrix'].shape == (4, 4)
+    assert ds.metainfo['bev_target_groups'] == ['vehicle', 'pedestrian']
+    assert ds.metainfo['map_location'] == 'singapore-onenorth'
+    assert len(ds.gt_instances_3d.bboxes_3d) == 3
+    assert ds.gt_instances_3d.labels_3d.tolist() == [0, 7, 9]
+    # the packed vehicle target sits where the packed (augmented) car box is
+    x, y = ds.gt_instances_3d.bboxes_3d.gravity_center[0, :2].tolist()
+    assert bev.seg[0, int((y + 50) / 0.5), int((x + 50) / 0.5)] == 1
+
+
+def test_bev_geometry_helpers():
+    corners = box_bev_corners(np.array([[1.0, 2.0, 0, 4.0, 2.0, 1, math.pi / 2]]))
+    np.testing.assert_allclose(corners[0], [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-12)
+    grid = BEVGrid()
+    assert grid.shape == (200, 200)
+    np.testing.assert_allclose(grid.pixel_centers()[3, 7], [-50 + 7.5 * 0.5, -50 + 3.5 * 0.5])
