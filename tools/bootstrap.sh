@@ -11,14 +11,17 @@
 #   GLSS_VENV     where the virtual environment lives (default: <repo>/.venv)
 #   MAX_JOBS      parallel compile jobs for mmcv and ops/ (default: number of cores)
 #   FORCE_CUDA    1: build the CUDA kernels of ops/ (needs nvcc); 0: CPU only; unset: auto
+#   GLSS_WHEELHOUSE  where the mmcv wheel built here is kept (default ~/.cache/gaussianlss/wheels)
 #
-# Built wheels (mmcv above all, ~11 minutes to compile on 2 cores) land in uv's cache
-# (~/.cache/uv, or UV_CACHE_DIR), so a new venv on the same machine reuses them.
+# Downloads come from uv's cache (~/.cache/uv) after the first time, and the mmcv wheel
+# (~11 minutes to compile on 2 cores) from the wheelhouse, so a new clone on the same machine
+# is set up in about a minute.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${GLSS_VENV:-$ROOT/.venv}"
 LOCK="$ROOT/requirements/stack.lock.txt"
+WHEELHOUSE="${GLSS_WHEELHOUSE:-${XDG_CACHE_HOME:-$HOME/.cache}/gaussianlss/wheels}"
 UV_VERSION="0.13.14"
 export MAX_JOBS="${MAX_JOBS:-$(nproc 2>/dev/null || echo 2)}"
 
@@ -92,19 +95,35 @@ if [[ "$ENV_READY" == 0 ]]; then
     || die "installing torch 2.1.2 failed (see the uv output above)" \
       "Check that PyPI is reachable and that this is an x86_64 Linux machine with Python 3.11."
 
-  # -- stage 2: mmcv from source, with its CPU ops ----------------------------------------------
-  if ! "$VENV/bin/python" -c "import mmcv, mmcv.ops" >/dev/null 2>&1; then
+  # -- stage 2: mmcv from source, with its CPU ops (and CUDA ops where torch sees a GPU) ----
+  # uv's own cache of source builds is revalidated against PyPI and can drop a built wheel,
+  # so the mmcv wheel is kept in a wheelhouse of ours, one per ops flavour.
+  if "$VENV/bin/python" -c "import torch, os, sys; sys.exit(0 if torch.cuda.is_available() or os.environ.get('FORCE_CUDA') == '1' else 1)"; then
+    MMCV_FLAVOUR=cuda-ops
+  else
+    MMCV_FLAVOUR=cpu-ops
+  fi
+  MMCV_WHEELS="$WHEELHOUSE/$MMCV_FLAVOUR"
+  if ! compgen -G "$MMCV_WHEELS/mmcv-2.1.0-cp311-*.whl" >/dev/null; then
     MMCV_LOG="$VENV/mmcv-build.log"
-    say "stage 2/4: mmcv 2.1.0 from source with its ops (about 11 minutes on 2 cores the first"
-    say "           time on a machine; the built wheel is cached). Log: $MMCV_LOG"
-    if ! MMCV_WITH_OPS=1 "${UV[@]}" --no-build-isolation mmcv >"$MMCV_LOG" 2>&1; then
+    mkdir -p "$MMCV_WHEELS"
+    say "stage 2/4: building mmcv 2.1.0 from source with its ops (about 11 minutes on 2 cores,"
+    say "           once per machine: the wheel is kept in $MMCV_WHEELS). Log: $MMCV_LOG"
+    if ! MMCV_WITH_OPS=1 "$VENV/bin/python" -m pip wheel --no-build-isolation --no-deps \
+        --disable-pip-version-check -w "$MMCV_WHEELS" "mmcv==2.1.0" >"$MMCV_LOG" 2>&1; then
       tail -n 25 "$MMCV_LOG" >&2
       die "mmcv 2.1.0 did not build (last lines above, full log: $MMCV_LOG)" \
         "It compiles C++ against torch 2.1.2: it needs a C++17 compiler, about 4 GB of memory" \
         "per job (lower MAX_JOBS if the compiler was killed) and setuptools<70 (installed in stage 1)." \
         "Fix the cause and run this command again; finished stages are not redone."
     fi
+  else
+    say "stage 2/4: mmcv 2.1.0 from the wheelhouse ($MMCV_WHEELS)"
   fi
+  UV+=(--find-links "$MMCV_WHEELS")
+  "${UV[@]}" --no-build-isolation mmcv \
+    || die "installing the mmcv wheel from $MMCV_WHEELS failed (see the uv output above)" \
+      "Delete that folder to rebuild it from source."
 
   # -- stage 3: the rest of the stack -----------------------------------------------------------
   say "stage 3/4: mmengine, mmdet, mmdet3d, nuscenes-devkit, timm and the rest"
