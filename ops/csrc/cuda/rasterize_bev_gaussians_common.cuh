@@ -147,9 +147,28 @@ struct PixelAlpha {
   T dx, dy;      // pixel centre minus mean
   T g;           // exp(power)
   T alpha;       // min(kMaxAlpha, o g)
-  bool clamped;  // o g > kMaxAlpha: alpha is constant
+  bool clamped;  // o g > kMaxAlpha: alpha is constant, no gradient to o or g
   bool hit;      // inside the footprint and alpha >= kMinAlpha
 };
+
+// With --use_fast_math, expf is the hardware approximation (a few ulp off, where the CPU's
+// glibc expf is correctly rounded in nearly all cases); the power itself is computed bit for
+// bit as on the CPU. Where o g lands so close to the 1/255 cut or the 0.99 clamp that those
+// few ulp could flip the decision, g is recomputed from a double exp (correctly rounded to
+// float but for ~1e-8 of the cases), so the CUDA and CPU kernels decide alike. The window is
+// hit by ~1e-6 of the (pixel, Gaussian) pairs, so the slow path costs nothing on average.
+__device__ __forceinline__ void refine_near_thresholds(float power, float opacity, float& g,
+                                                       float& og) {
+  constexpr float kCut = static_cast<float>(kMinAlpha);
+  constexpr float kClamp = static_cast<float>(kMaxAlpha);
+  constexpr float kWindow = 1e-5f;  // relative; __expf errs by < 1e-6 for |power| < 10
+  if (fabsf(og - kCut) <= kWindow * kCut || fabsf(og - kClamp) <= kWindow * kClamp) {
+    g = static_cast<float>(exp(static_cast<double>(power)));
+    og = mul_rn(opacity, g);
+  }
+}
+// double exp is not affected by --use_fast_math.
+__device__ __forceinline__ void refine_near_thresholds(double, double, double&, double&) {}
 
 template <typename T>
 __device__ __forceinline__ PixelAlpha<T> pixel_alpha(T px, T py, T mx, T my, T a, T b, T c,
@@ -168,9 +187,11 @@ __device__ __forceinline__ PixelAlpha<T> pixel_alpha(T px, T py, T mx, T my, T a
                        mul_rn(mul_rn(c, r.dy), r.dy));
     const T power = mul_rn(T(-0.5), q);
     r.g = exp_(power);
-    const T og = mul_rn(opacity, r.g);
+    T og = mul_rn(opacity, r.g);
+    refine_near_thresholds(power, opacity, r.g, og);
+    // min(kMaxAlpha, o g) written as the CPU kernel does (same result for a NaN o g too).
+    r.alpha = og < T(kMaxAlpha) ? og : T(kMaxAlpha);
     r.clamped = og > T(kMaxAlpha);
-    r.alpha = r.clamped ? T(kMaxAlpha) : og;
     r.hit = r.alpha >= T(kMinAlpha);
   }
   return r;
@@ -242,7 +263,6 @@ inline int chunk_width(int64_t channels) {
   if (channels <= 16 || ChunkWidths<T>::kMax == 16) return 16;
   return 32;
 }
-
 
 // Parameters of the per-tile render kernels (forward and backward).
 template <typename T>
