@@ -36,7 +36,12 @@ struct Splat {
   scalar_t A, B, Cc;     // conic (inverse covariance)
   scalar_t o;            // opacity
   double qcut;           // alpha >= 1/255 implies d^T conic d <= qcut (with a safety margin)
-  double dA, dB, dC;     // conic in double, for the row filter
+  double dA, dB, dC;     // conic in double
+  // Row filter: on the row with offset dy the cut ellipse d^T conic d <= qcut spans
+  // dx in slope dy +- sqrt(h0 - h1 dy^2) (slope = -B/A, h0 = qcut/A, h1 = det(conic)/A^2).
+  double slope, h0, h1;
+  // Leftmost/rightmost points of that ellipse: dx = -+ex at dy = -+ey_at_ex.
+  double ex, ey_at_ex;
   int32_t c0, c1, r0, r1;  // inclusive pixel box: exact footprint ∩ cut-ellipse box ∩ grid
   int32_t batch;
 };
@@ -61,13 +66,27 @@ inline void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, in
   while (hi >= lo && !inside(hi)) --hi;
 }
 
+// floor/ceil through integer truncation: baseline x86-64 has no rounding instruction and
+// std::floor/ceil would be library calls in the hottest loops. x is clamped to +-1e9 first
+// (NaN goes to the side that leaves an interval unchanged).
+inline int64_t fast_floor_hi(double x) {  // floor(x), NaN -> +1e9
+  x = x < 1e9 ? (x > -1e9 ? x : -1e9) : 1e9;
+  const int64_t i = static_cast<int64_t>(x);
+  return i - (static_cast<double>(i) > x);
+}
+inline int64_t fast_ceil_lo(double x) {  // ceil(x), NaN -> -1e9
+  x = x > -1e9 ? (x < 1e9 ? x : 1e9) : -1e9;
+  const int64_t i = static_cast<int64_t>(x);
+  return i + (static_cast<double>(i) < x);
+}
+
 // Intersects [lo, hi] (pixel indices) with the pixels whose centre offset x = i + 0.5 - m
 // lies in [xlo, xhi] (a conservative real interval).
 inline void clip_by_interval(double m, double xlo, double xhi, int32_t& lo, int32_t& hi) {
-  const double a = std::ceil(m + xlo - 0.5);
-  const double b = std::floor(m + xhi - 0.5);
-  if (a > lo) lo = a > hi ? hi + 1 : static_cast<int32_t>(a);
-  if (b < hi) hi = b < lo ? lo - 1 : static_cast<int32_t>(b);
+  const int64_t a = fast_ceil_lo(m + xlo - 0.5);
+  const int64_t b = fast_floor_hi(m + xhi - 0.5);
+  if (a > lo) lo = static_cast<int32_t>(std::min<int64_t>(a, static_cast<int64_t>(hi) + 1));
+  if (b < hi) hi = static_cast<int32_t>(std::max<int64_t>(b, static_cast<int64_t>(lo) - 1));
 }
 
 // Preprocesses Gaussian i. Returns false when it can contribute nowhere (invalid covariance
@@ -119,10 +138,23 @@ inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar
   s.dB = s.B;
   s.dC = s.Cc;
   const double cdet = s.dA * s.dC - s.dB * s.dB;
+  s.slope = -s.dB / s.dA;
+  s.h0 = qcut / s.dA;
+  s.h1 = cdet / (s.dA * s.dA);
+  if (!(cdet > 0 && std::isfinite(cdet) && std::isfinite(s.slope) && std::isfinite(s.h0))) {
+    // Numerically degenerate conic: no row filter (every footprint column is tested).
+    s.slope = 0.0;
+    s.h0 = std::numeric_limits<double>::infinity();
+    s.h1 = 0.0;
+  }
+  s.ex = std::numeric_limits<double>::infinity();
+  s.ey_at_ex = 0.0;
   if (cdet > 0 && std::isfinite(cdet)) {
     // Extent of the ellipse d^T conic d <= qcut: |dx| <= sqrt(qcut (conic^-1)_xx).
     const double ex = std::sqrt(qcut * s.dC / cdet) * (1.0 + 1e-6) + 1e-6;
     const double ey = std::sqrt(qcut * s.dA / cdet) * (1.0 + 1e-6) + 1e-6;
+    s.ex = ex;
+    s.ey_at_ex = -s.dB / s.dC * ex;  // where d q / d dy = 0 on the rightmost point
     clip_by_interval(mx, -ex, ex, s.c0, s.c1);
     clip_by_interval(my, -ey, ey, s.r0, s.r1);
     if (s.c0 > s.c1 || s.r0 > s.r1) return false;
@@ -134,17 +166,17 @@ inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar
 // into [lo, hi].
 template <typename scalar_t>
 inline void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int32_t& hi) {
-  // A x^2 + 2 B dy x + (Cc dy^2 - qcut) <= 0.
   const double y = dy;
-  const double by = s.dB * y;
-  const double disc = by * by - s.dA * (s.dC * y * y - s.qcut);
-  if (!(disc >= 0)) {
+  const double hw2 = s.h0 - s.h1 * y * y;
+  if (!(hw2 >= 0)) {
     hi = lo - 1;
     return;
   }
-  const double r = std::sqrt(disc);
-  const double pad = 1e-6 * (1.0 + std::abs(by) + r) / s.dA + 1e-6;
-  clip_by_interval(s.mx, (-by - r) / s.dA - pad, (-by + r) / s.dA + pad, lo, hi);
+  const double hw = std::sqrt(hw2);
+  const double xc = s.slope * y;
+  // Pad for the rounding of this double evaluation (the math above is already widened).
+  const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
+  clip_by_interval(s.mx, xc - hw - pad, xc + hw + pad, lo, hi);
 }
 
 // Tile binning of the preprocessed Gaussians.
@@ -162,22 +194,39 @@ struct Binning {
 template <typename scalar_t, typename F>
 inline void for_each_tile(const Splat<scalar_t>& s, int64_t tiles_x, F&& f) {
   const int32_t ty0 = s.r0 / kTile, ty1 = s.r1 / kTile;
+  const int32_t tx0 = s.c0 / kTile, tx1 = s.c1 / kTile;
+  if ((ty1 - ty0 + 1) * (tx1 - tx0 + 1) <= 2) {
+    // Small box: its tiles directly (an extra empty tile costs less than the row scan).
+    for (int32_t ty = ty0; ty <= ty1; ++ty)
+      for (int32_t tx = tx0; tx <= tx1; ++tx) f(ty * tiles_x + tx);
+    return;
+  }
   for (int32_t ty = ty0; ty <= ty1; ++ty) {
     const int32_t ra = std::max(s.r0, ty * kTile), rb = std::min(s.r1, ty * kTile + kTile - 1);
+    // Columns of the band: the row intervals at its two edge rows, widened to the ellipse's
+    // leftmost/rightmost point when that lies between them (a convex set's slab is spanned
+    // by those); a superset of the union over the band's rows.
+    // Same dy as the tile loops compute, so the edge rows' intervals are identical.
+    const scalar_t dya = static_cast<scalar_t>(ra) + static_cast<scalar_t>(0.5) - s.my;
+    const scalar_t dyb = static_cast<scalar_t>(rb) + static_cast<scalar_t>(0.5) - s.my;
+    const double ya = dya, yb = dyb;
+    int32_t lo_a = s.c0, hi_a = s.c1, lo_b = s.c0, hi_b = s.c1;
+    row_columns(s, dya, lo_a, hi_a);
+    row_columns(s, dyb, lo_b, hi_b);
     int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;
-    for (int32_t r = ra; r <= rb; ++r) {
-      const scalar_t dy = static_cast<scalar_t>(r) + static_cast<scalar_t>(0.5) - s.my;
-      int32_t lo = s.c0, hi = s.c1;
-      row_columns(s, dy, lo, hi);
-      if (lo <= hi) {
-        cmin = std::min(cmin, lo);
-        cmax = std::max(cmax, hi);
-      }
+    const double pad = 1.0;  // generous: the extreme points need not sit on a row centre
+    const double yl = -s.ey_at_ex, yr = s.ey_at_ex;
+    if ((yl >= ya - pad && yl <= yb + pad) || (yr >= ya - pad && yr <= yb + pad)) {
+      cmin = s.c0;  // an extreme point in the band: the ellipse's full x-range
+      cmax = s.c1;
+      clip_by_interval(s.mx, -s.ex, s.ex, cmin, cmax);
+    } else {
+      if (lo_a <= hi_a) cmin = std::min(cmin, lo_a), cmax = std::max(cmax, hi_a);
+      if (lo_b <= hi_b) cmin = std::min(cmin, lo_b), cmax = std::max(cmax, hi_b);
     }
-    if (cmax < 0) continue;
+    if (cmax < 0 || cmin > cmax) continue;
     for (int32_t tx = cmin / kTile; tx <= cmax / kTile; ++tx) f(ty * tiles_x + tx);
   }
-  (void)tiles_x;
 }
 
 template <typename scalar_t>

@@ -18,9 +18,14 @@
 #include <torch/library.h>
 
 #include <cstring>
+#include <type_traits>
 #include <string>
 
 #include "rasterize_bev_gaussians_cpu.h"
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 namespace gaussian_lss {
 namespace cpu {
@@ -31,6 +36,40 @@ namespace {
 #define GLSS_INLINE inline __attribute__((always_inline))
 #else
 #define GLSS_INLINE inline
+#endif
+
+enum Isa : int { kIsaBase = 0, kIsaAvx2 = 1, kIsaAvx512 = 2 };
+
+#ifdef GLSS_X86_DISPATCH
+#define GLSS_AVX2 __attribute__((target("avx2,fma")))
+#define GLSS_AVX512 __attribute__((target("avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")))
+
+// Tile transposes for full-width (16-pixel) float tiles: one 16-lane gather or scatter per
+// (channel, tile row) instead of 16 scalar moves.
+GLSS_AVX512 GLSS_INLINE __m512i lane_offsets(int64_t C) {
+  return _mm512_mullo_epi32(
+      _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+      _mm512_set1_epi32(static_cast<int32_t>(C)));
+}
+// out[ch * HW + ly * W + lx] = acc[(ly * 16 + lx) * C + ch]
+GLSS_AVX512 void store_tile_avx512(const float* acc, int64_t C, float* out,
+                                               int64_t W, int64_t HW, int64_t th) {
+  static_assert(kTile == 16, "the AVX-512 transposes assume 16-pixel tile rows");
+  const __m512i idx = lane_offsets(C);
+  for (int64_t ch = 0; ch < C; ++ch)
+    for (int64_t ly = 0; ly < th; ++ly)
+      _mm512_storeu_ps(out + ch * HW + ly * W,
+                       _mm512_i32gather_ps(idx, acc + ly * kTile * C + ch, 4));
+}
+// G[(ly * 16 + lx) * C + ch] = src[ch * s1 + ly * s2 + lx]   (unit stride along x)
+GLSS_AVX512 void load_tile_avx512(const float* src, int64_t s1, int64_t s2,
+                                              int64_t C, float* G, int64_t th) {
+  const __m512i idx = lane_offsets(C);
+  for (int64_t ch = 0; ch < C; ++ch)
+    for (int64_t ly = 0; ly < th; ++ly)
+      _mm512_i32scatter_ps(G + ly * kTile * C + ch, idx,
+                           _mm512_loadu_ps(src + ch * s1 + ly * s2), 4);
+}
 #endif
 
 template <typename T>
@@ -100,7 +139,7 @@ struct FwdScratch {
       : acc(kTile * kTile * C), T(kTile * kTile), done(kTile * kTile), last(kTile * kTile) {}
 };
 
-template <typename scalar_t, bool kAlpha>
+template <typename scalar_t, bool kAlpha, int kIsa>
 GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
                                    FwdScratch<scalar_t>& sc) {
   const Binning& bn = *ctx.bn;
@@ -164,10 +203,21 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
 
   // Transposed write-out of the tile (every pixel of the tile is written, zeros included).
   const int64_t HW = H * W;
-  for (int64_t ch = 0; ch < C; ++ch) {
-    scalar_t* __restrict o = ctx.out + (g.b * C + ch) * HW + g.y0 * W + g.x0;
-    for (int64_t ly = 0; ly < g.th; ++ly)
-      for (int64_t lx = 0; lx < g.tw; ++lx) o[ly * W + lx] = acc[(ly * kTile + lx) * C + ch];
+  bool stored = false;
+#ifdef GLSS_X86_DISPATCH
+  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
+    if (g.tw == kTile) {
+      store_tile_avx512(acc, C, ctx.out + g.b * C * HW + g.y0 * W + g.x0, W, HW, g.th);
+      stored = true;
+    }
+  }
+#endif
+  if (!stored) {
+    for (int64_t ch = 0; ch < C; ++ch) {
+      scalar_t* __restrict o = ctx.out + (g.b * C + ch) * HW + g.y0 * W + g.x0;
+      for (int64_t ly = 0; ly < g.th; ++ly)
+        for (int64_t lx = 0; lx < g.tw; ++lx) o[ly * W + lx] = acc[(ly * kTile + lx) * C + ch];
+    }
   }
   for (int64_t ly = 0; ly < g.th; ++ly) {
     const int64_t base = g.b * HW + (g.y0 + ly) * W + g.x0;
@@ -206,7 +256,7 @@ struct BwdScratch {
       : G(kTile * kTile * C), T(kTile * kTile), S(kTile * kTile), pf(C), nc(kTile * kTile) {}
 };
 
-template <typename scalar_t, bool kAlpha>
+template <typename scalar_t, bool kAlpha, int kIsa>
 GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
                                     BwdScratch<scalar_t>& sc) {
   const Binning& bn = *ctx.bn;
@@ -238,12 +288,24 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
   if (kmax == 0) return;
   kmax = std::min<int32_t>(kmax, static_cast<int32_t>(le - lb));
   // Gather grad_out pixel-major (by strides: it may be expanded or non-contiguous).
-  for (int64_t ch = 0; ch < C; ++ch) {
-    const scalar_t* __restrict src = ctx.grad_out + g.b * ctx.gs0 + ch * ctx.gs1 +
-                                     g.y0 * ctx.gs2 + g.x0 * ctx.gs3;
-    for (int64_t ly = 0; ly < g.th; ++ly)
-      for (int64_t lx = 0; lx < g.tw; ++lx)
-        G[(ly * kTile + lx) * C + ch] = src[ly * ctx.gs2 + lx * ctx.gs3];
+  bool loaded = false;
+#ifdef GLSS_X86_DISPATCH
+  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
+    if (g.tw == kTile && ctx.gs3 == 1) {
+      load_tile_avx512(ctx.grad_out + g.b * ctx.gs0 + g.y0 * ctx.gs2 + g.x0, ctx.gs1, ctx.gs2,
+                       C, G, g.th);
+      loaded = true;
+    }
+  }
+#endif
+  if (!loaded) {
+    for (int64_t ch = 0; ch < C; ++ch) {
+      const scalar_t* __restrict src = ctx.grad_out + g.b * ctx.gs0 + ch * ctx.gs1 +
+                                       g.y0 * ctx.gs2 + g.x0 * ctx.gs3;
+      for (int64_t ly = 0; ly < g.th; ++ly)
+        for (int64_t lx = 0; lx < g.tw; ++lx)
+          G[(ly * kTile + lx) * C + ch] = src[ly * ctx.gs2 + lx * ctx.gs3];
+    }
   }
 
   const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
@@ -323,37 +385,33 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
 
 template <typename scalar_t, bool kAlpha>
 void forward_tile_base(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  forward_tile_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
 void backward_tile_base(const BwdCtx<scalar_t>& c, int64_t t, BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  backward_tile_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
 }
 #ifdef GLSS_X86_DISPATCH
-#define GLSS_AVX2 __attribute__((target("avx2,fma")))
-#define GLSS_AVX512 __attribute__((target("avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")))
 template <typename scalar_t, bool kAlpha>
 GLSS_AVX2 void forward_tile_avx2(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  forward_tile_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
 GLSS_AVX512 void forward_tile_avx512(const FwdCtx<scalar_t>& c, int64_t t,
                                      FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  forward_tile_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
 GLSS_AVX2 void backward_tile_avx2(const BwdCtx<scalar_t>& c, int64_t t,
                                   BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  backward_tile_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
 GLSS_AVX512 void backward_tile_avx512(const BwdCtx<scalar_t>& c, int64_t t,
                                       BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha>(c, t, s);
+  backward_tile_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
 }
 #endif
-
-enum class Isa { kBase, kAvx2, kAvx512 };
 
 Isa detect_isa() {
 #ifdef GLSS_X86_DISPATCH
@@ -361,13 +419,13 @@ Isa detect_isa() {
     __builtin_cpu_init();
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
         __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq"))
-      return Isa::kAvx512;
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::kAvx2;
-    return Isa::kBase;
+      return kIsaAvx512;
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return kIsaAvx2;
+    return kIsaBase;
   }();
   return isa;
 #else
-  return Isa::kBase;
+  return kIsaBase;
 #endif
 }
 
@@ -375,8 +433,8 @@ template <typename scalar_t, bool kAlpha>
 auto forward_tile_fn() -> void (*)(const FwdCtx<scalar_t>&, int64_t, FwdScratch<scalar_t>&) {
 #ifdef GLSS_X86_DISPATCH
   switch (detect_isa()) {
-    case Isa::kAvx512: return &forward_tile_avx512<scalar_t, kAlpha>;
-    case Isa::kAvx2: return &forward_tile_avx2<scalar_t, kAlpha>;
+    case kIsaAvx512: return &forward_tile_avx512<scalar_t, kAlpha>;
+    case kIsaAvx2: return &forward_tile_avx2<scalar_t, kAlpha>;
     default: break;
   }
 #endif
@@ -387,8 +445,8 @@ template <typename scalar_t, bool kAlpha>
 auto backward_tile_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch<scalar_t>&) {
 #ifdef GLSS_X86_DISPATCH
   switch (detect_isa()) {
-    case Isa::kAvx512: return &backward_tile_avx512<scalar_t, kAlpha>;
-    case Isa::kAvx2: return &backward_tile_avx2<scalar_t, kAlpha>;
+    case kIsaAvx512: return &backward_tile_avx512<scalar_t, kAlpha>;
+    case kIsaAvx2: return &backward_tile_avx2<scalar_t, kAlpha>;
     default: break;
   }
 #endif
