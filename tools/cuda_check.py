@@ -10,7 +10,7 @@ Sub-commands (each prints a plain-text table to stdout):
              CUDA; forward determinism; the empty-input and bad-batch-id paths.
     time     forward and backward wall time on CUDA for a few BEV-sized problems.
 
-Usage: python tools/cuda_check.py {env,compare,time}
+Usage: python tools/cuda_check.py {env,compare,time} [--device cuda]
 """
 from __future__ import annotations
 
@@ -102,9 +102,9 @@ def cmd_env() -> int:
     return 0
 
 
-def cmd_compare() -> int:
+def cmd_compare(device: str = 'cuda') -> int:
     load_ops()
-    dev = torch.device('cuda')
+    dev = torch.device(device)
     failures = []
     print(f'{"case":52s} {"out":>9s} {"final_T":>9s} {"g_means":>9s} {"g_covs":>9s} '
           f'{"g_feats":>9s} {"g_opac":>9s}  verdict')
@@ -146,7 +146,7 @@ def cmd_compare() -> int:
         if not (ok and ok_det):
             failures.append(name)
 
-    # float64 gradcheck of the CUDA op (through the Autograd registration).
+    # float64 gradcheck of the op on the device (through the Autograd registration).
     for blend in ('alpha', 'sum'):
         m, cv, f, o, bi = (t.to(dev) for t in make_problem(12, 3, 2, 12, 13, torch.float64,
                                                            seed=7, invalid=False))
@@ -163,7 +163,7 @@ def cmd_compare() -> int:
         except Exception as exc:  # report, keep going
             passed = False
             print(f'gradcheck {blend}: {type(exc).__name__}: {str(exc)[:400]}')
-        print(f'gradcheck float64 CUDA {blend:5s}: {"ok" if passed else "FAILED"}')
+        print(f'gradcheck float64 {device} {blend:5s}: {"ok" if passed else "FAILED"}')
         if not passed:
             failures.append(f'gradcheck {blend}')
 
@@ -226,8 +226,12 @@ def cmd_time() -> int:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('command', choices=['env', 'compare', 'time'])
+    parser.add_argument('--device', default='cuda',
+                        help='device compared with the CPU by `compare` (cpu: self-test)')
     args = parser.parse_args()
-    return {'env': cmd_env, 'compare': cmd_compare, 'time': cmd_time}[args.command]()
+    if args.command == 'compare':
+        return cmd_compare(args.device)
+    return {'env': cmd_env, 'time': cmd_time}[args.command]()
 
 
 if __name__ == '__main__':

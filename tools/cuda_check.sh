@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# The GPU check of the CUDA kernels, for a machine with a GPU, torch and nvcc (no mmcv, no
+# network needed): builds ops._C with the CUDA kernels in place, runs the op tests (CPU
+# against CUDA, gradcheck on CUDA), the direct CUDA-vs-CPU comparison of tools/cuda_check.py,
+# and the benchmark when tools/benchmarks/benchmark_rasterize.py exists.
+#
+#   bash tools/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
+#
+# Writes into OUT_DIR: env.txt, build.log, pytest.log, compare.txt, time.txt, benchmark.txt,
+# summary.txt. Exits non-zero when a step fails (the later steps still run). Environment:
+# PYTHON (default python3), TORCH_CUDA_ARCH_LIST (default: the local GPU's), MAX_JOBS.
+set -uo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+OUT_DIR="${1:-${OUT:-$ROOT/work_dirs/cuda_check}}"
+PY="${PYTHON:-python3}"
+mkdir -p "$OUT_DIR"
+cd "$ROOT"
+export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
+status=0
+summary() { echo "$*" | tee -a "$OUT_DIR/summary.txt"; }
+: >"$OUT_DIR/summary.txt"
+
+step() {  # name log command...: runs command, output to the console and to log
+  local name="$1" log="$2"
+  shift 2
+  local t0=$SECONDS
+  "$@" 2>&1 | tee "$OUT_DIR/$log"
+  local rc=${PIPESTATUS[0]}
+  summary "$name: $([[ $rc == 0 ]] && echo ok || echo "FAILED (rc=$rc)") in $((SECONDS - t0)) s, log $log"
+  [[ $rc == 0 ]] || status=1
+  return "$rc"
+}
+
+step env env.txt "$PY" tools/cuda_check.py env || exit 1
+if [[ -z "${TORCH_CUDA_ARCH_LIST:-}" ]]; then
+  TORCH_CUDA_ARCH_LIST="$("$PY" -c 'import torch; print("%d.%d" % torch.cuda.get_device_capability())')"
+  export TORCH_CUDA_ARCH_LIST
+fi
+export MAX_JOBS="${MAX_JOBS:-$(nproc)}"
+summary "TORCH_CUDA_ARCH_LIST=$TORCH_CUDA_ARCH_LIST MAX_JOBS=$MAX_JOBS"
+
+rm -f ops/_C*.so
+step build build.log env FORCE_CUDA=1 "$PY" setup.py build_ext --inplace || {
+  summary "build failed: nothing else to check"
+  exit 1
+}
+step pytest pytest.log "$PY" -m pytest tests/ops -q -rfEs -p no:cacheprovider
+step compare compare.txt "$PY" tools/cuda_check.py compare
+step time time.txt "$PY" tools/cuda_check.py time
+if [[ -f tools/benchmarks/benchmark_rasterize.py ]]; then
+  step benchmark benchmark.txt "$PY" tools/benchmarks/benchmark_rasterize.py --device cuda
+else
+  summary "benchmark: tools/benchmarks/benchmark_rasterize.py not present, skipped"
+fi
+summary "cuda_check: $([[ $status == 0 ]] && echo 'all steps passed' || echo 'SOME STEPS FAILED')"
+exit $status
