@@ -6,8 +6,8 @@ per-pixel visibility token), rasterised in mmdet3d's LiDAR frame on the grid of
 ``x = x_min + (c + 0.5) res``). Differences from the official code, which rasterises in an
 ego frame with x forward and cv2-filled integer-rounded box corners: here the frame is the
 (augmented) LiDAR frame, a pixel belongs to a box exactly when its centre is inside the box
-footprint (:func:`..geometry.fill_polygons`), and the pixel holding a box's centre is always marked, so
-boxes thinner than a pixel (pedestrians at 0.5 m) still leave a target.
+footprint (:func:`..geometry.fill_polygons`), and the pixel holding a box's centre is always
+marked, so boxes thinner than a pixel (pedestrians at 0.5 m) still leave a target.
 
 For each group g and pixel p (pixel centre ``q_p`` in BEV pixel units):
 
