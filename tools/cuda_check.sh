@@ -7,8 +7,9 @@
 #   bash tools/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
 #
 # Writes into OUT_DIR: env.txt, build.log, pytest.log, compare.txt, time.txt, benchmark.txt,
-# summary.txt. Exits non-zero when a step fails (the later steps still run). Environment:
-# PYTHON (default python3), TORCH_CUDA_ARCH_LIST (default: the local GPU's), MAX_JOBS.
+# benchmark.md, summary.txt (8 files, what the device tool brings back at most). Exits
+# non-zero when a step fails (the later steps still run). Environment: PYTHON (default
+# python3), TORCH_CUDA_ARCH_LIST (default: the local GPU's), MAX_JOBS.
 set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT_DIR="${1:-${OUT:-$ROOT/work_dirs/cuda_check}}"
@@ -48,7 +49,8 @@ step pytest pytest.log "$PY" -m pytest tests/ops -q -rfEs -p no:cacheprovider
 step compare compare.txt "$PY" tools/cuda_check.py compare
 step time time.txt "$PY" tools/cuda_check.py time
 if [[ -f tools/benchmarks/benchmark_rasterize.py ]]; then
-  step benchmark benchmark.txt "$PY" tools/benchmarks/benchmark_rasterize.py --device cuda
+  step benchmark benchmark.txt "$PY" tools/benchmarks/benchmark_rasterize.py --device cuda \
+    --out "$OUT_DIR/benchmark.md"
 else
   summary "benchmark: tools/benchmarks/benchmark_rasterize.py not present, skipped"
 fi
