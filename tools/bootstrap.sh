@@ -140,9 +140,7 @@ if ! "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-build-isolation
   die "building the ops/ extension failed (last lines above, full log: $OPS_LOG)" \
     "Rebuild by hand with: $VENV/bin/python setup.py build_ext --inplace"
 fi
-# The editable install compiles into build/; the in-place copy is what `import ops` finds.
-"$VENV/bin/python" setup.py build_ext --inplace >>"$OPS_LOG" 2>&1 \
-  || die "building the ops/ extension in place failed (full log: $OPS_LOG)"
+# (setuptools' editable mode builds ops/_C*.so in place, where `import ops` finds it.)
 
 # -- the environment must be consistent ---------------------------------------------------------
 if ! CHECK_OUT="$("$VENV/bin/python" -m pip check 2>&1)"; then

@@ -5,6 +5,6 @@ with ``custom_imports = dict(imports=['projects.GaussianLSS.gaussianlss'])``. It
 need the compiled ``ops._C`` extension: the splatting op reports a missing build at its
 first call.
 """
-from . import necks  # noqa: F401
+from . import datasets, necks  # noqa: F401
 
 __version__ = '0.1.0'
