@@ -8,7 +8,11 @@ Output layout (``out_dir``)::
     samples/CAM_*/<log>__CAM_*__<ts>.jpg     six cameras per keyframe
     samples/LIDAR_TOP/<log>__LIDAR_TOP__<ts>.pcd.bin   float32 x, y, z, intensity, ring
     synthetic_info.json                      the options the data was made with
-    debug/<camera sample_data token>.npz     only with write_debug=True: per-pixel object ids
+    debug/<camera sample_data token>.npz     only with write_debug=True: ``ids`` (H, W) uint16
+                                             object index + 1 per pixel (0: ground/sky),
+                                             ``depth`` (H, W) float16 ray distance [m],
+                                             ``tokens`` annotation token of index k ('' if
+                                             the object is not annotated in that sample)
 
 Determinism: every random draw comes from a generator seeded by (seed, location or scene),
 tokens are hashes of (seed, kind, counter) and files are written in a fixed order, so equal
@@ -187,7 +191,7 @@ def _render_frame(task: _FrameTask) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     own = np.zeros(n, np.int64)
     visible = np.zeros(n, np.int64)
     for c, (cam, path) in enumerate(zip(cams, task.cam_files)):
-        image, ids, _, own_c = render_camera(cam, task.ego_pose, tex, task.objs)
+        image, ids, depth, own_c = render_camera(cam, task.ego_pose, tex, task.objs)
         own += own_c
         visible += np.bincount(ids.ravel(), minlength=n + 1)[1:]
         ok, buf = cv2.imencode('.jpg', image, [cv2.IMWRITE_JPEG_QUALITY, quality])
@@ -196,7 +200,8 @@ def _render_frame(task: _FrameTask) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         path.write_bytes(buf.tobytes())
         if task.debug_files is not None:
             np.savez_compressed(task.debug_files[c], ids=ids.astype(np.uint16),
-                                tokens=np.array(task.debug_tokens))
+                                depth=depth.astype(np.float16),
+                                tokens=np.array(task.debug_tokens, dtype='U32'))
     rng = np.random.default_rng(list(task.lidar_seed))
     points = lidar.scan(task.ego_pose, tex, task.objs, rng)
     points.tofile(task.lidar_file)
@@ -295,7 +300,7 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, seed: int = 0,
     tables.write(out / VERSION)
     info = {'generator': 'projects.GaussianLSS.gaussianlss.datasets.synthetic', 'seed': seed,
             'version': VERSION, 'options': {k: v for k, v in asdict(cfg).items()
-                                            if k not in ('workers', 'overwrite')}}
+                                            if k not in ('workers', 'overwrite', 'write_debug')}}
     (out / 'synthetic_info.json').write_text(json.dumps(info, indent=2, default=list))
     say(f'[{time.perf_counter() - t_start:6.1f}s] wrote {out}')
     return out

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from .rig import Sensor, quat_to_matrix
-from .traffic import P_BARRIER, P_BODY, P_BUS, P_CONE, P_WINDOWS, GLASS
+from .traffic import GLASS, P_BARRIER, P_BODY, P_BUS, P_CONE, P_PLAIN, P_WINDOWS
 
 SKY_HORIZON = np.array([215, 200, 185], np.float32)   # BGR
 SKY_ZENITH = np.array([200, 150, 95], np.float32)
@@ -170,39 +170,72 @@ def object_hits(objs: FrameObjects, n: int, origin: np.ndarray, dx: np.ndarray,
     return best, part, face, hx, hy, hz
 
 
+def face_colours(box: np.ndarray, colour: np.ndarray, pattern: int, face: int,
+                 hx: np.ndarray | None, hy: np.ndarray | None, hz: np.ndarray) -> np.ndarray:
+    """Unlit BGR colours (M, 3) float32 of M hits on one face of one part.
+
+    The part's base colour with its pattern evaluated at the local hit point (hx, hy, hz):
+    windows (side faces, a band of the part height), bus windows (a band with pillars every
+    1.3 m, a windscreen at the front), barrier stripes (every 0.42 m along y), a cone's white
+    band, car lights (outer thirds of the front and rear faces, upper half). ``hx``/``hy`` may be
+    None for patterns that do not use them.
+
+    Args:
+        box: (6,) the part.
+        colour: (3,) base BGR.
+        pattern: pattern id (traffic.P_*).
+        face: entry face 0..5 (x-, x+, y-, y+, z-, z+).
+        hx, hy, hz: (M,) local hit coordinates [m].
+    """
+    cols = np.repeat(np.asarray(colour, np.float32)[None], len(hz), axis=0)
+    if face >= 4 or pattern == P_PLAIN:
+        return cols
+    zf = (hz - box[4]) / max(float(box[5] - box[4]), 1e-3)
+    if pattern == P_WINDOWS:
+        cols[(zf > 0.12) & (zf < 0.9)] = GLASS
+    elif pattern == P_BUS:
+        band = (zf > 0.42) & (zf < 0.85) & (np.mod(hx + 50.0, 1.3) > 0.15)
+        if face == 1:
+            band |= (zf > 0.3) & (zf < 0.9)
+        cols[band] = GLASS
+    elif pattern == P_BARRIER:
+        cols[np.floor((hy + 50.0) / 0.42).astype(np.int64) % 2 == 0] = (235, 235, 235)
+    elif pattern == P_CONE:
+        cols[(zf > 0.45) & (zf < 0.72)] = (240, 240, 240)
+    elif pattern == P_BODY and face <= 1:
+        lamp = (np.abs(hy) > 0.3 * max(float(box[3] - box[2]), 1e-3)) & (zf > 0.45)
+        cols[lamp] = (40, 30, 200) if face == 0 else (215, 235, 240)   # tail / head lights
+    return cols
+
+
 def shade_object(objs: FrameObjects, n: int, part: np.ndarray, face: np.ndarray,
                  hx: np.ndarray, hy: np.ndarray, hz: np.ndarray) -> np.ndarray:
-    """BGR colour (M, 3) float32 of M hit pixels of object ``n``.
+    """Lit BGR colour (M, 3) float32 of M hit pixels of object ``n`` (any parts and faces):
+    ``face_colours`` times the Lambert factor of the face (``_face_light``)."""
+    out = np.empty((len(part), 3), np.float32)
+    light = _face_light(objs.yaw_global[n])
+    for p in np.unique(part):
+        for f in np.unique(face[part == p]):
+            sel = (part == p) & (face == f)
+            out[sel] = face_colours(objs.parts[n][p], objs.colours[n][p],
+                                    int(objs.patterns[n][p]), int(f), hx[sel], hy[sel],
+                                    hz[sel]) * light[f]
+    return out
 
-    Base colour of the part, a pattern (windows, stripes, lights) evaluated at the local hit
-    point, times a Lambert factor 0.45 + 0.6 max(0, n . sun) of the face normal in the global
-    frame.
-    """
-    cols = objs.colours[n][part].copy()
-    pats = objs.patterns[n][part]
-    boxes = objs.parts[n][part]                        # (M, 6)
-    zf = (hz - boxes[:, 4]) / np.maximum(boxes[:, 5] - boxes[:, 4], 1e-3)
-    side = face < 4
-    glass = np.zeros(len(part), bool)
-    glass |= (pats == P_WINDOWS) & side & (zf > 0.12) & (zf < 0.9)
-    glass |= (pats == P_BUS) & side & (((zf > 0.42) & (zf < 0.85) &
-                                        (np.mod(hx + 50.0, 1.3) > 0.15)) |
-                                       ((face == 1) & (zf > 0.3) & (zf < 0.9)))
-    cols[glass] = GLASS
-    stripes = (pats == P_BARRIER) & (np.floor((hy + 50.0) / 0.42).astype(np.int64) % 2 == 0)
-    cols[stripes] = (235, 235, 235)
-    band = (pats == P_CONE) & (zf > 0.45) & (zf < 0.72)
-    cols[band] = (240, 240, 240)
-    width = np.maximum(boxes[:, 3] - boxes[:, 2], 1e-3)
-    lamp = (pats == P_BODY) & (np.abs(hy) > 0.3 * width) & (zf > 0.45)
-    cols[lamp & (face == 0)] = (40, 30, 200)         # tail lights (entered through x-: rear)
-    cols[lamp & (face == 1)] = (215, 235, 240)       # head lights
-    yaw = objs.yaw_global[n]
+
+def _face_light(yaw: float) -> np.ndarray:
+    """(6,) Lambert factor 0.45 + 0.6 max(0, n . sun) of the faces x-, x+, y-, y+, z-, z+ of a
+    box with global heading ``yaw``."""
     normals = np.array([[-np.cos(yaw), -np.sin(yaw), 0], [np.cos(yaw), np.sin(yaw), 0],
                         [np.sin(yaw), -np.cos(yaw), 0], [-np.sin(yaw), np.cos(yaw), 0],
                         [0, 0, -1], [0, 0, 1]])
-    light = (0.45 + 0.6 * np.maximum(normals @ SUN, 0.0)).astype(np.float32)
-    return cols * light[face][:, None]
+    return (0.45 + 0.6 * np.maximum(normals @ SUN, 0.0)).astype(np.float32)
+
+
+def _row_band(mask: np.ndarray) -> tuple[int, int]:
+    """[first, last + 1) of the rows of a (H, W) mask that hold any True (0, 0 if none)."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    return (int(rows[0]), int(rows[-1]) + 1) if len(rows) else (0, 0)
 
 
 class CameraModel:
@@ -249,6 +282,9 @@ class CameraModel:
         self.w_overlay = haze.astype(np.float32)
         self.w_scene = (1.0 - haze).astype(np.float32)
         self.base_depth = np.where(ground, t, np.inf).astype(np.float32)
+        self.rows_ground = _row_band(ground)
+        self.rows_fine = _row_band(ground & (self.w_fine > 0))
+        self.rows_coarse = _row_band(ground & (self.w_coarse > 0))
 
     def project(self, pts_ego: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Image points (N, 2) and camera depths (N,) of ego-frame points (N, 3)."""
@@ -267,21 +303,44 @@ def render_ground(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture) ->
 
     A ground pixel's ego-frame hit point e maps to the global point R(yaw) e + t_ego, which
     ``cv2.remap`` samples from the texture at texel coordinates (x / res - 0.5, y / res - 0.5).
+    Each level is sampled only in the rows that use it (the far field reads the small coarse
+    level, which keeps the texture reads cache-friendly).
     """
+    g0, g1 = cam.rows_ground
+    out = cam.overlay.copy()
+    if g1 <= g0:
+        return out
     c, s = np.float32(np.cos(ego_pose[2])), np.float32(np.sin(ego_pose[2]))
-    gx = cam.ground_x * c - cam.ground_y * s + np.float32(ego_pose[0])
-    gy = cam.ground_x * s + cam.ground_y * c + np.float32(ego_pose[1])
+    ex, ey = cam.ground_x[g0:g1], cam.ground_y[g0:g1]
     inv = np.float32(1.0 / tex.res)
-    mx, my = gx * inv - np.float32(0.5), gy * inv - np.float32(0.5)
-    fine = cv2.remap(tex.fine_img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    mx *= np.float32(0.25)
-    my *= np.float32(0.25)
-    mx -= np.float32(0.375)   # texel centres of the 4x coarser level
-    my -= np.float32(0.375)
-    coarse = cv2.remap(tex.coarse_img, mx, my, cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
-    ground = cv2.blendLinear(fine, coarse, cam.w_fine, cam.w_coarse)
-    return cv2.blendLinear(ground, cam.overlay, cam.w_scene, cam.w_overlay)
+    mx = (ex * c - ey * s + np.float32(ego_pose[0])) * inv - np.float32(0.5)
+    my = (ex * s + ey * c + np.float32(ego_pose[1])) * inv - np.float32(0.5)
+    ground = np.empty((g1 - g0, cam.sensor.width, 3), np.uint8)
+    (f0, f1), (c0, c1) = cam.rows_fine, cam.rows_coarse
+    if f1 > f0:
+        ground[f0 - g0:f1 - g0] = cv2.remap(tex.fine_img, mx[f0 - g0:f1 - g0],
+                                            my[f0 - g0:f1 - g0], cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_REPLICATE)
+    if c1 > c0:
+        # Texel centres of the 4x coarser level: u_c = u_f / 4 - 0.375.
+        cx = mx[c0 - g0:c1 - g0] * np.float32(0.25) - np.float32(0.375)
+        cy = my[c0 - g0:c1 - g0] * np.float32(0.25) - np.float32(0.375)
+        coarse = cv2.remap(tex.coarse_img, cx, cy, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        b0, b1 = max(f0, c0), min(f1, c1)      # rows that mix both levels
+        if b1 > b0:
+            ground[b0 - g0:b1 - g0] = cv2.blendLinear(
+                ground[b0 - g0:b1 - g0], coarse[b0 - c0:b1 - c0],
+                cam.w_fine[b0:b1], cam.w_coarse[b0:b1])
+            coarse_only = [(c0, min(c1, b0)), (max(c0, b1), c1)]
+        else:
+            coarse_only = [(c0, c1)]
+        for r0, r1 in coarse_only:
+            if r1 > r0:
+                ground[r0 - g0:r1 - g0] = coarse[r0 - c0:r1 - c0]
+    out[g0:g1] = cv2.blendLinear(ground, cam.overlay[g0:g1], cam.w_scene[g0:g1],
+                                 cam.w_overlay[g0:g1])
+    return out
 
 
 def _clip_near(poly: np.ndarray, near: float = NEAR) -> np.ndarray:
@@ -330,12 +389,18 @@ def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
     ids = np.zeros(h * w, np.int32)
     own = np.zeros(len(objs), np.int64)
     kmat = cam.sensor.intrinsic
+    dxf, dyf, dzf = cam.dx.reshape(-1), cam.dy.reshape(-1), cam.dz.reshape(-1)
+    pix_angle = 0.3 / min(kmat[0, 0], kmat[1, 1])   # rad, 0.3 pixels
     for n in range(len(objs)):
         corners_cam = cam.to_cam(objs.corners(n))
-        if (corners_cam[:, 2] < NEAR).all():
+        front_c = corners_cam[:, 2] >= NEAR
+        if not front_c.any():
             continue
-        dist = np.linalg.norm(objs.corners(n) - cam.origin, axis=1)
-        t_lo, t_hi = np.float32(max(dist.min() * 0.5, 1e-3)), np.float32(dist.max() * 1.01)
+        if front_c.all():
+            uvc = (corners_cam @ kmat.T)[:, :2] / corners_cam[:, 2:3]
+            if (uvc[:, 0].max() < 0 or uvc[:, 1].max() < 0 or uvc[:, 0].min() > w
+                    or uvc[:, 1].min() > h):
+                continue
         c, s = np.cos(objs.yaw[n]), np.sin(objs.yaw[n])
         o, _, _, _ = objs.local(n, cam.origin, np.zeros(1), np.zeros(1), np.zeros(1))
         faces = []
@@ -370,38 +435,52 @@ def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
         ou0, ov0 = min(f[5] for f in faces), min(f[6] for f in faces)
         ou1, ov1 = max(f[7] for f in faces), max(f[8] for f in faces)
         obj_mask = np.zeros((ov1 - ov0, ou1 - ou0), np.uint8)
+        # Haze and sun shading are constant over a face (objects are small next to HAZE_DIST).
+        haze = 1.0 - np.exp(-float(np.linalg.norm(corners_cam.mean(axis=0))) / HAZE_DIST)
+        light = _face_light(objs.yaw_global[n])
         for p, a, side, q, uv, u0, v0, u1, v1 in faces:
             mask = np.zeros((v1 - v0, u1 - u0), np.uint8)
             # cv2 puts pixel centres on integers; ours are at +0.5. 4 fractional bits.
             pts = np.round((uv - [u0 + 0.5, v0 + 0.5]) * 16).astype(np.int32)
             cv2.fillConvexPoly(mask, pts, 1, lineType=cv2.LINE_8, shift=4)
+            obj_mask[v0 - ov0:v1 - ov0, u0 - ou0:u1 - ou0] |= mask
             rows, cols = np.nonzero(mask)
             if len(rows) == 0:
                 continue
-            obj_mask[rows + (v0 - ov0), cols + (u0 - ou0)] = 1
             idx = (rows + v0) * w + (cols + u0)
-            dx, dy, dz = cam.dx.reshape(-1)[idx], cam.dy.reshape(-1)[idx], cam.dz.reshape(-1)[idx]
-            lx = (c * dx + s * dy).astype(np.float32)
-            ly = (-s * dx + c * dy).astype(np.float32)
-            da = (lx, ly, dz)[a]
+            dxg, dyg, dzg = dxf[idx], dyf[idx], dzf[idx]
+            local_d = (c * dxg + s * dyg, c * dyg - s * dxg, dzg)
             with np.errstate(divide='ignore', invalid='ignore'):
-                t = np.clip((np.float32(q) - o[a]) / da, t_lo, t_hi)
-            front = t < depth[idx]
+                t = (np.float32(q) - o[a]) / local_d[a]
+            # Keep pixels whose ray meets the plane inside the face (within 0.3 pixels): the
+            # rasterised polygon can include edge pixels whose ray passes beside the face.
+            box = objs.parts[n][p]
+            eps = np.float32(0.002) + t * np.float32(pix_angle)
+            hit = [None, None, None]
+            ok = t > 0
+            for b in _FACE_OTHER[a]:
+                hit[b] = o[b] + t * local_d[b]
+                ok &= (hit[b] >= box[2 * b] - eps) & (hit[b] <= box[2 * b + 1] + eps)
+            front = ok & (t < depth[idx])
             if not front.any():
                 continue
             idx, t = idx[front], t[front]
-            hx = o[0] + t * lx[front]
-            hy = o[1] + t * ly[front]
-            hz = o[2] + t * dz[front]
-            m = len(idx)
-            cols_bgr = shade_object(objs, n, np.full(m, p, np.int64),
-                                    np.full(m, 2 * a + side, np.int64), hx, hy, hz)
-            f = (1.0 - np.exp(-t / HAZE_DIST))[:, None]
-            cols_bgr = cols_bgr * (1 - f) + HAZE * f
             depth[idx] = t
             ids[idx] = n + 1
-            image[idx] = np.clip(cols_bgr, 0, 255).astype(np.uint8)
-        own[n] = int(obj_mask.sum())
+            face = 2 * a + side
+            colour = objs.colours[n][p] * light[face]
+            pattern = int(objs.patterns[n][p])
+            if pattern == P_PLAIN or face >= 4:
+                image[idx] = np.clip(colour * (1 - haze) + HAZE * haze, 0, 255).astype(np.uint8)
+                continue
+            # Patterned side face: the local hit point decides the colour.
+            hit = [None if hb is None else hb[front] for hb in hit]
+            hit[a] = np.full(len(idx), q, np.float32)
+            hx, hy, hz = hit
+            cols_bgr = face_colours(box, objs.colours[n][p], pattern, face, hx, hy,
+                                    hz) * light[face]
+            image[idx] = np.clip(cols_bgr * (1 - haze) + HAZE * haze, 0, 255).astype(np.uint8)
+        own[n] = int(np.count_nonzero(obj_mask))
     return image.reshape(h, w, 3), ids.reshape(h, w), depth.reshape(h, w), own
 
 

@@ -519,20 +519,28 @@ def junction_path(net: RoadNetwork, leg: Leg, jn: int, leg2: Leg,
 # Ground texture and semantic prior
 # ----------------------------------------------------------------------------------------------
 def _fill(img: np.ndarray, geom, value: int, res: float) -> None:
-    """Fills a shapely polygon (holes cleared to what was there before) into ``img``."""
+    """Fills a shapely polygon (its holes keep what was there before) into ``img``.
+
+    Works in the polygon's bounding window so filling many small polygons stays cheap.
+    """
     polys = geom.geoms if hasattr(geom, 'geoms') else [geom]
     shift = 4
     scale = (1 << shift) / res
+    h, w = img.shape[:2]
     for poly in polys:
-        before = img.copy() if poly.interiors else None
-        ext = np.round(np.asarray(poly.exterior.coords) * scale).astype(np.int32)
-        cv2.fillPoly(img, [ext], value, lineType=cv2.LINE_8, shift=shift)
-        if before is not None:
-            hole_mask = np.zeros(img.shape[:2], np.uint8)
-            for h in poly.interiors:
-                pts = np.round(np.asarray(h.coords) * scale).astype(np.int32)
-                cv2.fillPoly(hole_mask, [pts], 1, shift=shift)
-            img[hole_mask > 0] = before[hole_mask > 0]
+        x0, y0, x1, y1 = poly.bounds
+        c0, r0 = max(int(np.floor(x0 / res)) - 1, 0), max(int(np.floor(y0 / res)) - 1, 0)
+        c1, r1 = min(int(np.ceil(x1 / res)) + 2, w), min(int(np.ceil(y1 / res)) + 2, h)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        offset = np.array([c0, r0]) * (1 << shift)
+        mask = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        ext = np.round(np.asarray(poly.exterior.coords) * scale).astype(np.int64) - offset
+        cv2.fillPoly(mask, [ext.astype(np.int32)], 1, lineType=cv2.LINE_8, shift=shift)
+        for hole in poly.interiors:
+            pts = np.round(np.asarray(hole.coords) * scale).astype(np.int64) - offset
+            cv2.fillPoly(mask, [pts.astype(np.int32)], 0, lineType=cv2.LINE_8, shift=shift)
+        img[r0:r1, c0:c1][mask.astype(bool)] = value
 
 
 def _dashes(line: LineString, dash: float, gap: float, width: float, phase: float = 0.0):
@@ -616,16 +624,26 @@ def _offset_line(line: LineString, axis: int, d: float) -> LineString:
 
 
 def texture_from_materials(mat: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(H, W, 3) uint8 BGR ground texture: material colours with fine and coarse noise."""
+    """(H, W, 3) uint8 BGR ground texture: material colours times (1 + amp_m noise), with
+    noise = coarse + fine / 2 - 3 / 4 (coarse: smooth 4 m blobs, fine: per texel, both U(0, 1))
+    and a per-material amplitude (grass and dirt vary more than paint and asphalt)."""
     h, w = mat.shape
-    base = MATERIAL_BGR[mat]                                      # (H, W, 3) float32
     coarse = rng.random((max(2, h // 40), max(2, w // 40))).astype(np.float32)
-    coarse = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
-    fine = rng.random((h, w), dtype=np.float32)
-    # Grass and dirt vary much more than paint and asphalt.
-    amp = np.array([0.35, 0.10, 0.12, 0.12, 0.05, 0.06, 0.06, 0.30], np.float32)[mat]
-    factor = 1.0 + amp * (coarse - 0.5) + 0.5 * amp * (fine - 0.5)
-    return np.clip(base * factor[..., None], 0, 255).astype(np.uint8)
+    noise = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    noise += rng.random((h, w), dtype=np.float32) * np.float32(0.5)
+    noise -= np.float32(0.75)
+    amp = np.zeros((1, 256), np.float32)
+    amp[0, :8] = [0.35, 0.10, 0.12, 0.12, 0.05, 0.06, 0.06, 0.30]
+    factor = cv2.LUT(mat, amp)
+    factor *= noise
+    factor += np.float32(1.0)
+    planes = []
+    for ch in range(3):
+        lut = np.zeros((1, 256), np.uint8)
+        lut[0, :len(MATERIAL_BGR)] = MATERIAL_BGR[:, ch]
+        base = cv2.LUT(mat, lut)
+        planes.append(cv2.multiply(base, factor, dtype=cv2.CV_8U))
+    return cv2.merge(planes)
 
 
 def write_semantic_prior(mat: np.ndarray, path: Path) -> None:

@@ -1,0 +1,94 @@
+"""Generate a synthetic nuScenes v1.0-mini dataset (the default data of the quickstart and tests).
+
+Usage::
+
+    python tools/create_synthetic_nuscenes.py --out-dir data/nuscenes_synthetic --preset default
+    python tools/create_synthetic_nuscenes.py --out-dir /tmp/nus_tiny --preset tiny --seed 1 \\
+        --num-scenes 3 --samples-per-scene 5 --image-size 800 450
+
+The output loads with ``nuscenes.NuScenes(version='v1.0-mini', dataroot=OUT_DIR)``; run
+``tools/create_data.py`` on it next to make the info files.
+
+The generator package is loaded straight from its folder, so this script needs only numpy,
+opencv, shapely and pyquaternion (not torch or mmdet3d, which the plugin's parent packages
+import).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_DIR = REPO_ROOT / 'projects' / 'GaussianLSS' / 'gaussianlss' / 'datasets' / 'synthetic'
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+
+def load_generator():
+    """The synthetic package, imported from its folder without running the plugin's
+    ``__init__`` files (which import mmdet3d)."""
+    name = 'gaussianlss_synthetic_nuscenes'
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(
+        name, PACKAGE_DIR / '__init__.py', submodule_search_locations=[str(PACKAGE_DIR)])
+    if spec is None or spec.loader is None:
+        raise ImportError(f'cannot load the synthetic dataset package from {PACKAGE_DIR}')
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out-dir', required=True, help='dataset root to create')
+    parser.add_argument('--preset', default='default', choices=['tiny', 'default'],
+                        help='tiny: tests (2 scenes x 3 keyframes, 400x225); default: '
+                             'quickstart (10 scenes x 20 keyframes, 1600x900)')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (>= 0)')
+    parser.add_argument('--num-scenes', type=int, default=None,
+                        help='2..10 v1.0-mini scenes (keeps one mini_train and one mini_val)')
+    parser.add_argument('--scenes', nargs='+', default=None, metavar='NAME',
+                        help='explicit v1.0-mini scene names instead of --num-scenes')
+    parser.add_argument('--samples-per-scene', type=int, default=None,
+                        help='keyframes per scene (2 Hz)')
+    parser.add_argument('--image-size', type=int, nargs=2, default=None,
+                        metavar=('WIDTH', 'HEIGHT'), help='camera image size in pixels')
+    parser.add_argument('--density', type=float, default=None,
+                        help='scale of the number of objects (1.0: nuScenes-like)')
+    parser.add_argument('--workers', type=int, default=None,
+                        help='rendering processes (default: one per CPU core)')
+    parser.add_argument('--write-debug', action='store_true',
+                        help='also write per-pixel object ids and depths under OUT_DIR/debug/')
+    parser.add_argument('--overwrite', action='store_true',
+                        help='replace a dataset already in --out-dir')
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    synthetic = load_generator()
+    overrides = dict(num_scenes=args.num_scenes, scene_names=args.scenes,
+                     samples_per_scene=args.samples_per_scene, image_size=args.image_size,
+                     density=args.density, workers=args.workers, overwrite=args.overwrite,
+                     write_debug=args.write_debug)
+    overrides = {k: v for k, v in overrides.items() if v is not None and v is not False}
+    start = time.perf_counter()
+    try:
+        out = synthetic.generate_synthetic_nuscenes(args.out_dir, preset=args.preset,
+                                                    seed=args.seed,
+                                                    progress=lambda m: print(m, flush=True),
+                                                    **overrides)
+    except (ValueError, FileExistsError) as err:
+        print(f'error: {err}', file=sys.stderr)
+        return 2
+    print(f'done in {time.perf_counter() - start:.1f} s: {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
