@@ -4,7 +4,8 @@ The extension always gets the C++ CPU kernel. It also gets the CUDA kernels when
 ``FORCE_CUDA=1``, or when torch was built with CUDA and a CUDA toolkit is found
 (``CUDA_HOME``); ``FORCE_CUDA=0`` builds CPU-only whatever is installed. GPU
 architectures come from ``TORCH_CUDA_ARCH_LIST`` (torch's own handling); when it is
-unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer cards.
+unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer cards
+(sm_75 upwards with nvcc 13, which dropped Volta).
 
 Torch must be importable at build time, so install with
 ``pip install --no-build-isolation -e .`` into an environment that already has the pinned
@@ -18,7 +19,8 @@ from setuptools import find_namespace_packages, setup
 
 ROOT = osp.dirname(osp.abspath(__file__))
 CSRC = osp.join('ops', 'csrc')
-DEFAULT_CUDA_ARCHS = '7.0;7.5;8.0;8.6;8.9;9.0+PTX'
+DEFAULT_CUDA_ARCHS = '7.5;8.0;8.6;8.9;9.0+PTX'
+VOLTA_ARCH = '7.0'  # supported by nvcc up to 12.x
 
 
 def _sources(*patterns):
@@ -35,12 +37,26 @@ def _want_cuda(torch, cuda_home):
     return torch.version.cuda is not None and cuda_home is not None
 
 
+def _nvcc_major(cuda_home):
+    import re
+    import subprocess
+    try:
+        out = subprocess.run([osp.join(cuda_home, 'bin', 'nvcc'), '--version'],
+                             capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    found = re.search(r'release (\d+)\.', out)
+    return int(found.group(1)) if found else None
+
+
 def make_extensions():
     import torch
     from torch.utils.cpp_extension import CUDA_HOME, CppExtension, CUDAExtension
 
     sources = _sources('*.cpp', 'cpu/*.cpp', 'autograd/*.cpp')
-    extra_compile_args = {'cxx': ['-O3', '-fopenmp']}
+    # -ffp-contract=off: the CPU kernel evaluates alpha in the forward, in the backward and
+    # as the PyTorch reference does, so the 1/255 cut and T < 1e-4 stop decisions agree.
+    extra_compile_args = {'cxx': ['-O3', '-fopenmp', '-ffp-contract=off']}
     define_macros = []
     with_cuda = _want_cuda(torch, CUDA_HOME)
     if with_cuda:
@@ -49,7 +65,10 @@ def make_extensions():
         extra_compile_args['nvcc'] = ['-O3', '--use_fast_math'] + \
             os.environ.get('NVCC_FLAGS', '').split()
         if not os.environ.get('TORCH_CUDA_ARCH_LIST') and not torch.cuda.is_available():
-            os.environ['TORCH_CUDA_ARCH_LIST'] = DEFAULT_CUDA_ARCHS
+            major = _nvcc_major(CUDA_HOME)
+            archs = DEFAULT_CUDA_ARCHS if major is not None and major >= 13 \
+                else f'{VOLTA_ARCH};{DEFAULT_CUDA_ARCHS}'
+            os.environ['TORCH_CUDA_ARCH_LIST'] = archs
         extension = CUDAExtension
     else:
         extension = CppExtension
