@@ -251,11 +251,11 @@ class CameraModel:
         self.sensor = sensor
         w, h = sensor.width, sensor.height
         k = sensor.intrinsic
-        jj, ii = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-        d = np.stack([(jj - k[0, 2]) / k[0, 0], (ii - k[1, 2]) / k[1, 1], np.ones_like(jj)], -1)
+        xn = ((np.arange(w) + 0.5 - k[0, 2]) / k[0, 0])[None, :]
+        yn = ((np.arange(h) + 0.5 - k[1, 2]) / k[1, 1])[:, None]
         rot = quat_to_matrix(sensor.rotation)
-        d = d @ rot.T
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        d = np.stack([rot[r, 0] * xn + rot[r, 1] * yn + rot[r, 2] for r in range(3)], -1)
+        d /= np.sqrt((d * d).sum(-1, keepdims=True))
         self.dx, self.dy, self.dz = (np.ascontiguousarray(d[..., a], np.float32)
                                      for a in range(3))
         self.origin = np.asarray(sensor.translation, np.float64)
@@ -424,7 +424,8 @@ def render_camera(cam: CameraModel, ego_pose: np.ndarray, tex: GroundTexture,
                 if len(poly) < 3:
                     continue
                 uv = (poly @ kmat.T)[:, :2] / poly[:, 2:3]
-                u0, v0 = max(int(np.floor(uv[:, 0].min())), 0), max(int(np.floor(uv[:, 1].min())), 0)
+                u0 = max(int(np.floor(uv[:, 0].min())), 0)
+                v0 = max(int(np.floor(uv[:, 1].min())), 0)
                 u1 = min(int(np.ceil(uv[:, 0].max())) + 1, w)
                 v1 = min(int(np.ceil(uv[:, 1].max())) + 1, h)
                 if u0 >= u1 or v0 >= v1:

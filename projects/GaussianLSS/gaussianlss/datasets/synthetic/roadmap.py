@@ -303,7 +303,10 @@ def _arcline(start: tuple[float, float, float], end: tuple[float, float, float],
 
 
 def _heading(axis: int, sgn: int) -> float:
-    return float((0.0 if sgn > 0 else np.pi) if axis == 0 else (np.pi / 2 if sgn > 0 else -np.pi / 2))
+    """Yaw of travel along ``axis`` (0: x, 1: y) in direction ``sgn``."""
+    if axis == 0:
+        return 0.0 if sgn > 0 else float(np.pi)
+    return float(np.pi / 2 if sgn > 0 else -np.pi / 2)
 
 
 def build_map_expansion(net: RoadNetwork, tokens: TokenFactory) -> dict:

@@ -1,6 +1,6 @@
 """The 13 nuScenes tables of the synthetic dataset and their JSON writer.
 
-Records follow the nuScenes v1.0 schema field by field (https://www.nuscenes.org/nuscenes#data-format):
+Records follow the nuScenes v1.0 schema field by field (nuscenes.org, "data format"):
 tokens are 32-hex strings, translations in metres, rotations quaternions (w, x, y, z),
 ``size`` is (width, length, height), timestamps are microseconds since the Unix epoch, and
 ``prev`` / ``next`` are '' at the ends of a chain.

@@ -378,6 +378,26 @@ def _static_poses(x: float, y: float, yaw: float, n: int) -> np.ndarray:
     return np.tile(np.array([[x, y, yaw]], np.float64), (n, 1))
 
 
+def _walkway_spot(ring, rng: np.random.Generator,
+                  margin: float = 0.4) -> tuple[float, float, float] | None:
+    """A random point on a walkway ring (a rectangle minus a rectangular hole) and a heading
+    along the strip it lies on (either way); None for a ring without a hole."""
+    if not ring.interiors:
+        return None
+    ex0, ey0, ex1, ey1 = ring.exterior.bounds
+    ix0, iy0, ix1, iy1 = ring.interiors[0].bounds
+    strips = [(ex0, ex1, ey0, iy0, 0), (ex0, ex1, iy1, ey1, 0),    # south, north: along x
+              (ex0, ix0, ey0, ey1, 1), (ix1, ex1, ey0, ey1, 1)]    # west, east: along y
+    lengths = np.array([(s[1] - s[0]) if s[4] == 0 else (s[3] - s[2]) for s in strips])
+    x0, x1, y0, y1, axis = strips[int(rng.choice(4, p=lengths / lengths.sum()))]
+    if x1 - x0 <= 2 * margin or y1 - y0 <= 2 * margin:
+        return None
+    x = float(rng.uniform(x0 + margin, x1 - margin))
+    y = float(rng.uniform(y0 + margin, y1 - margin))
+    heading = (0.0 if axis == 0 else np.pi / 2) + (np.pi if rng.random() < 0.5 else 0.0)
+    return x, y, heading
+
+
 def _pick(rng: np.random.Generator, table: dict[str, float]) -> str:
     names = list(table)
     p = np.array([table[k] for k in names], np.float64)
@@ -542,18 +562,13 @@ def simulate_scene(net: RoadNetwork, rng: np.random.Generator, n_samples: int,
     # --- pedestrians on the walkways and crossings, parked bicycles.
     walks = [p for p in net.geoms['walkway'] if p.intersects(roi)]
     n_ped = int(round(rng.uniform(12, 26) * density))
-    for _ in range(n_ped * 4):
+    for _ in range(n_ped * 6):
         if sum(a.category.startswith('human') for a in pop.agents) >= n_ped or not walks:
             break
-        wpoly = walks[int(rng.integers(len(walks)))]
-        x0, y0, x1, y1 = wpoly.bounds
-        x, y = float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
-        if not (near(x, y) and wpoly.buffer(-0.4).contains(Point(x, y))):
+        spot = _walkway_spot(walks[int(rng.integers(len(walks)))], rng)
+        if spot is None or not near(spot[0], spot[1]):
             continue
-        # Walk along the strip: along x where the strip is thin in y.
-        thin_y = not wpoly.buffer(-0.4).contains(Point(x, y + 2.0)) or \
-            not wpoly.buffer(-0.4).contains(Point(x, y - 2.0))
-        heading = (0.0 if thin_y else np.pi / 2) + (np.pi if rng.random() < 0.5 else 0.0)
+        x, y, heading = spot
         if rng.random() < 0.12:
             size = sample_size('vehicle.bicycle', rng)
             pop.add(Agent('vehicle.bicycle', size, _static_poses(x, y, heading, n_t),
@@ -612,12 +627,10 @@ def simulate_scene(net: RoadNetwork, rng: np.random.Generator, n_samples: int,
     for _ in range(int(rng.poisson(2 * density))):
         if not walks:
             break
-        wpoly = walks[int(rng.integers(len(walks)))]
-        x0, y0, x1, y1 = wpoly.bounds
-        x, y = float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
-        if near(x, y) and wpoly.buffer(-0.3).contains(Point(x, y)):
+        spot = _walkway_spot(walks[int(rng.integers(len(walks)))], rng, margin=0.3)
+        if spot is not None and near(spot[0], spot[1]):
             cat = 'movable_object.trafficcone' if rng.random() < 0.6 else 'movable_object.barrier'
             pop.add(Agent(cat, sample_size(cat, rng),
-                          _static_poses(x, y, float(rng.uniform(-np.pi, np.pi)), n_t),
-                          np.zeros(n_t), 'static'), rng)
+                          _static_poses(spot[0], spot[1], float(rng.uniform(-np.pi, np.pi)),
+                                        n_t), np.zeros(n_t), 'static'), rng)
     return Scene(times, ego, ego_speed, pop.agents)
