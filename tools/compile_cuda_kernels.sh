@@ -33,7 +33,7 @@ PACKAGES=(nvidia-cuda-nvcc nvidia-cuda-runtime nvidia-cuda-crt nvidia-nvvm nvidi
 
 die() { echo "compile_cuda_kernels: ERROR: $*" >&2; exit 1; }
 
-find_nvcc() { find "$PREFIX" -type f -path '*/bin/nvcc' 2>/dev/null | head -n 1; }
+find_nvcc() { [[ -d "$PREFIX" ]] || return 0; find "$PREFIX" -type f -path '*/bin/nvcc' 2>/dev/null | head -n 1; }
 
 NVCC="$(find_nvcc)"
 if [[ -z "$NVCC" || ! -f "$PREFIX/.complete" ]]; then
