@@ -1,0 +1,17 @@
+"""View transformers: image features + camera geometry -> BEV features.
+
+* :class:`GaussianLSSTransform` — GaussianLSS: per-pixel depth Gaussians splatted with
+  ``ops.rasterize_bev_gaussians`` at several BEV scales, fused.
+* :class:`LSSBaselineTransform` — Lift-Splat-Shoot (depth x context, sum pooling) on the same
+  geometry and grid.
+* :mod:`.camera_geometry` — the pixel grid, rays and the exact inverse of the camera model
+  (image and BEV augmentation included), shared by both.
+
+Both take mmdet3d BEVFusion's ``view_transform`` arguments and are registered in mmdet3d's
+``MODELS``.
+"""
+from . import camera_geometry
+from .gaussian_lss import GaussianLSSTransform
+from .lss_baseline import LSSBaselineTransform
+
+__all__ = ['GaussianLSSTransform', 'LSSBaselineTransform', 'camera_geometry']

@@ -1,0 +1,403 @@
+"""What both view transformers share: input parsing, conv branches, BEV scales, fusion.
+
+The transformers follow the call of mmdet3d's BEVFusion::
+
+    view_transform(img_feats, points, lidar2image, camera_intrinsics, camera2lidar,
+                   img_aug_matrix, lidar_aug_matrix, metas)
+
+:meth:`ViewTransformBase.parse_inputs` turns any accepted form of these arguments into one
+5-D feature tensor, float64 matrices and the feature stride, and raises errors that name the
+argument when something is off.
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from mmcv.cnn import ConvModule
+from mmengine.model import BaseModule
+from torch import Tensor, nn
+
+from .camera_geometry import CameraRays, camera_rays, lidar2img_from_intrinsics
+from .camera_geometry import resolve_feature_stride
+
+__all__ = ['ViewTransformBase', 'Bottleneck', 'make_branch', 'MultiScaleFusion',
+           'depth_bin_centers', 'parse_bev_scales']
+
+
+def depth_bin_centers(depth_range: Sequence[float], num_bins: int) -> Tensor:
+    """Centres of ``num_bins`` equal depth bins over ``[d_min, d_max]``.
+
+    ``d_k = d_min + (k + 0.5) (d_max - d_min) / D`` metres (default 1-61 m, 64 bins:
+    1.46875, 2.40625, ..., 60.53125), the bins of the official GaussianLSS code.
+
+    Returns:
+        Tensor[D] float32, metres.
+    """
+    if len(depth_range) != 2 or not 0 < float(depth_range[0]) < float(depth_range[1]):
+        raise ValueError(f'depth_range must be (d_min, d_max) with 0 < d_min < d_max metres, '
+                         f'got {depth_range!r}')
+    if isinstance(num_bins, bool) or not isinstance(num_bins, int) or num_bins < 1:
+        raise ValueError(f'num_depth_bins must be an int >= 1, got {num_bins!r}')
+    d0, d1 = float(depth_range[0]), float(depth_range[1])
+    width = (d1 - d0) / num_bins
+    return (d0 + (torch.arange(num_bins, dtype=torch.float64) + 0.5) * width).float()
+
+
+def parse_bev_scales(bev_scales: Sequence[Any]) -> tuple[tuple[int, int], ...]:
+    """``bev_scales`` entries -> ``(H, W)`` grid sizes.
+
+    An int ``n`` is an ``n x n`` grid over ``bev_range``; a pair is ``(H, W)``.
+    """
+    if isinstance(bev_scales, (int, np.integer)):
+        bev_scales = (bev_scales, )
+    if len(bev_scales) == 0:
+        raise ValueError('bev_scales must name at least one grid size')
+    sizes = []
+    for s in bev_scales:
+        if isinstance(s, (int, np.integer)) and not isinstance(s, bool):
+            hw = (int(s), int(s))
+        elif isinstance(s, (tuple, list)) and len(s) == 2:
+            hw = (int(s[0]), int(s[1]))
+        else:
+            raise ValueError(f'bev_scales entries must be an int n (n x n grid) or (H, W), '
+                             f'got {s!r} in {bev_scales!r}')
+        if min(hw) < 1:
+            raise ValueError(f'bev_scales entries must be >= 1 pixel, got {s!r}')
+        sizes.append(hw)
+    if len(set(sizes)) != len(sizes):
+        raise ValueError(f'bev_scales has duplicate grid sizes: {bev_scales!r}')
+    return tuple(sizes)
+
+
+class Bottleneck(nn.Module):
+    """ResNet bottleneck (1x1 reduce to C/4, 3x3, 1x1 expand, identity shortcut)."""
+
+    def __init__(self, channels: int, norm_cfg: dict) -> None:
+        super().__init__()
+        mid = max(channels // 4, 1)
+        self.conv1 = ConvModule(channels, mid, 1, norm_cfg=norm_cfg, act_cfg=dict(type='ReLU'))
+        self.conv2 = ConvModule(mid, mid, 3, padding=1, norm_cfg=norm_cfg,
+                                act_cfg=dict(type='ReLU'))
+        self.conv3 = ConvModule(mid, channels, 1, norm_cfg=norm_cfg, act_cfg=None)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.relu(x + self.conv3(self.conv2(self.conv1(x))))
+
+
+def make_branch(in_channels: int, out_channels: int, mid_channels: int | None,
+                num_res_blocks: int, norm_cfg: dict) -> nn.Module:
+    """A prediction branch on the image features.
+
+    ``mid_channels=None``: one 1x1 conv (BEVFusion's ``depthnet``). Otherwise
+    3x3 conv + norm + ReLU to ``mid_channels``, ``num_res_blocks`` bottlenecks, 1x1 conv to
+    ``out_channels`` (the structure of the official GaussianLSS branches).
+    """
+    if mid_channels is None:
+        if num_res_blocks:
+            raise ValueError('num_res_blocks needs mid_channels (the bottlenecks run on '
+                             'mid_channels), got mid_channels=None')
+        return nn.Conv2d(in_channels, out_channels, 1)
+    layers: list[nn.Module] = [ConvModule(in_channels, mid_channels, 3, padding=1,
+                                          norm_cfg=norm_cfg, act_cfg=dict(type='ReLU'))]
+    layers += [Bottleneck(mid_channels, norm_cfg) for _ in range(int(num_res_blocks))]
+    layers.append(nn.Conv2d(mid_channels, out_channels, 1))
+    return nn.Sequential(*layers)
+
+
+class MultiScaleFusion(nn.Module):
+    """Fuse BEV maps rendered at several resolutions into the finest grid.
+
+    Each map is upsampled to the finest ``(H, W)`` (bilinear, ``align_corners=False``, which
+    maps pixel centres onto pixel centres of grids that cover the same metric range), then
+
+    * ``'conv'``: concatenated and mixed by a learned 1x1 conv ``S*C -> C`` with bias,
+      initialised to the mean of the scales (so training starts from the average and learns a
+      per-channel weighting across scales and channels);
+    * ``'mean'``: averaged (no parameters).
+
+    With one scale the map is returned unchanged (the official code's single 200 x 200 render).
+    """
+
+    def __init__(self, channels: int, num_scales: int, mode: str = 'conv') -> None:
+        super().__init__()
+        if mode not in ('conv', 'mean'):
+            raise ValueError(f"multi_scale_fusion must be 'conv' or 'mean', got {mode!r}")
+        self.mode = mode
+        self.num_scales = num_scales
+        self.channels = channels
+        self.conv = (nn.Conv2d(channels * num_scales, channels, 1)
+                     if mode == 'conv' and num_scales > 1 else None)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        if self.conv is None:
+            return
+        with torch.no_grad():
+            self.conv.weight.zero_()
+            eye = torch.eye(self.channels) / self.num_scales
+            for s in range(self.num_scales):
+                self.conv.weight[:, s * self.channels:(s + 1) * self.channels, 0, 0] = eye
+            self.conv.bias.zero_()
+
+    def forward(self, maps: Sequence[Tensor], size: tuple[int, int]) -> Tensor:
+        """Args: maps: S tensors (B, C, H_s, W_s); size: the finest (H, W).
+
+        Returns: Tensor[B, C, H, W]."""
+        if len(maps) == 1:
+            return maps[0]
+        up = [m if tuple(m.shape[-2:]) == tuple(size) else
+              F.interpolate(m, size=size, mode='bilinear', align_corners=False) for m in maps]
+        if self.conv is None:
+            return torch.stack(up, 0).mean(0)
+        return self.conv(torch.cat(up, dim=1))
+
+
+def _to_float64(value: Any, name: str, device: torch.device) -> Tensor:
+    try:
+        return torch.as_tensor(np.asarray(value.detach().cpu() if isinstance(value, Tensor)
+                                          else value, dtype=np.float64), device=device)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f'{name} is not a numeric matrix: {err}') from err
+
+
+def _meta_dicts(metas: Any) -> list[dict]:
+    if isinstance(metas, dict):
+        metas = [metas]
+    if not isinstance(metas, (list, tuple)) or not metas:
+        raise ValueError(f'metas must be a non-empty list of per-sample dicts, got '
+                         f'{type(metas).__name__}')
+    out = []
+    for i, m in enumerate(metas):
+        if hasattr(m, 'metainfo'):  # a Det3DDataSample
+            m = m.metainfo
+        if not isinstance(m, dict):
+            raise ValueError(f'metas[{i}] must be a dict (or a data sample with .metainfo), '
+                             f'got {type(m).__name__}')
+        out.append(m)
+    return out
+
+
+class ViewTransformBase(BaseModule):
+    """Shared configuration and input handling of the view transformers.
+
+    Args:
+        in_channels: channels ``C_in`` of the image features.
+        out_channels: channels ``C`` of the lifted features and of the BEV output.
+        image_size: ``(H, W)`` of the network input images, pixels (sets the feature stride
+            ``image_size / feature_size``); if None, taken from ``metas`` ``pad_shape`` or
+            ``img_shape``.
+        feature_stride: explicit stride (number or ``(s_y, s_x)``), overrides ``image_size``.
+        depth_range: ``(d_min, d_max)`` camera depths in metres.
+        num_depth_bins: number ``D`` of depth bins (their centres are used).
+        bev_range: ``(x_min, y_min, x_max, y_max)`` metres in the augmented LiDAR frame.
+        bev_scales: grid sizes over ``bev_range``: ints ``n`` (``n x n``) or ``(H, W)``. The
+            output has the largest one.
+        multi_scale_fusion: ``'conv'`` or ``'mean'``, see :class:`MultiScaleFusion`.
+        norm_cfg: normalisation of the branches' conv blocks.
+        init_cfg: mmengine initialisation config.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int,
+                 image_size: Sequence[int] | None = None,
+                 feature_stride: float | Sequence[float] | None = None,
+                 depth_range: Sequence[float] = (1.0, 61.0), num_depth_bins: int = 64,
+                 bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
+                 bev_scales: Sequence[Any] = (200, ), multi_scale_fusion: str = 'conv',
+                 norm_cfg: dict | None = None, init_cfg: Any = None) -> None:
+        super().__init__(init_cfg=init_cfg)
+        for name, v in (('in_channels', in_channels), ('out_channels', out_channels)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f'{name} must be an int >= 1, got {v!r}')
+        self.in_channels = in_channels
+        self.out_channels = out_channels
+        if image_size is not None:
+            if len(image_size) != 2 or min(image_size) < 1:
+                raise ValueError(f'image_size must be (H, W) pixels, got {image_size!r}')
+            image_size = (int(image_size[0]), int(image_size[1]))
+        self.image_size = image_size
+        if feature_stride is not None:
+            resolve_feature_stride((1, 1), None, feature_stride)  # validates
+        self.feature_stride = feature_stride
+        self.depth_range = (float(depth_range[0]), float(depth_range[1])) \
+            if len(depth_range) == 2 else tuple(depth_range)
+        self.num_depth_bins = num_depth_bins
+        self.register_buffer('depth_bins', depth_bin_centers(depth_range, num_depth_bins),
+                             persistent=False)
+        if len(bev_range) != 4 or not (bev_range[2] > bev_range[0]
+                                       and bev_range[3] > bev_range[1]):
+            raise ValueError(f'bev_range must be (x_min, y_min, x_max, y_max) with max > min, '
+                             f'got {bev_range!r}')
+        self.bev_range = tuple(float(v) for v in bev_range)
+        self.bev_sizes = parse_bev_scales(bev_scales)
+        self.output_size = max(self.bev_sizes, key=lambda hw: hw[0] * hw[1])
+        self.norm_cfg = dict(type='BN') if norm_cfg is None else norm_cfg
+        self.fusion = MultiScaleFusion(out_channels, len(self.bev_sizes), multi_scale_fusion)
+        self.last_aux: dict = {}
+
+    def init_weights(self) -> None:
+        super().init_weights()
+        # an init_cfg covering every conv must not undo the mean initialisation of the fusion
+        self.fusion.reset_parameters()
+
+    # ---------------------------------------------------------------- input handling
+    def parse_inputs(self, img_feats: Any, lidar2image: Tensor | None,
+                     camera_intrinsics: Tensor | None, camera2lidar: Tensor | None,
+                     img_aug_matrix: Tensor | None, lidar_aug_matrix: Tensor | None,
+                     metas: Any) -> tuple[Tensor, CameraRays]:
+        """Normalise the forward arguments and build the feature pixels' rays.
+
+        Matrices given as tensors win; missing ones come from ``metas`` (``lidar2img``, else
+        ``cam2img @ lidar2cam``; ``img_aug_matrix``; ``lidar_aug_matrix``, identity when
+        absent). Without ``lidar2image``, ``camera_intrinsics`` and ``camera2lidar`` give
+        ``cam2img @ inv(camera2lidar)``.
+
+        Returns:
+            ``x`` (Tensor[B, N, C_in, fH, fW]) and the :class:`CameraRays` of its pixels
+            (float32).
+        """
+        x = img_feats
+        if isinstance(x, (list, tuple)):
+            if not x or not isinstance(x[0], Tensor):
+                raise ValueError('img_feats given as a list/tuple must hold the feature tensor '
+                                 'first')
+            x = x[0]
+        if not isinstance(x, Tensor):
+            raise TypeError(f'img_feats must be a Tensor (B, N, C, fH, fW), got '
+                            f'{type(x).__name__}')
+        meta_list = _meta_dicts(metas) if metas is not None else None
+        if x.dim() == 4:
+            n = None
+            for t in (lidar2image, camera2lidar, img_aug_matrix):
+                if isinstance(t, Tensor) and t.dim() == 4:
+                    n = t.shape[1]
+                    break
+            if n is None and meta_list is not None:
+                for key in ('lidar2img', 'img_aug_matrix', 'cam2img'):
+                    if key in meta_list[0]:
+                        n = len(meta_list[0][key])
+                        break
+            if n is None:
+                raise ValueError('img_feats is (B*N, C, fH, fW) but the number of views N is '
+                                 'unknown: pass the matrices (B, N, 4, 4) or metas')
+            if x.shape[0] % n:
+                raise ValueError(f'img_feats has {x.shape[0]} maps, not a multiple of the '
+                                 f'{n} views of the matrices')
+            x = x.view(x.shape[0] // n, n, *x.shape[1:])
+        elif x.dim() != 5:
+            raise ValueError(f'img_feats must be (B, N, C, fH, fW) (or (B*N, C, fH, fW)), got '
+                             f'shape {tuple(x.shape)}')
+        b, n, c, f_h, f_w = x.shape
+        if c != self.in_channels:
+            raise ValueError(f'img_feats has {c} channels, in_channels is {self.in_channels}')
+        if meta_list is not None and len(meta_list) != b:
+            raise ValueError(f'metas has {len(meta_list)} entries for a batch of {b}')
+        dev = x.device
+
+        def from_metas(key: str, shape: tuple, alt=None) -> Tensor:
+            if meta_list is None:
+                raise ValueError(f'{alt or key} is None and no metas were given to take '
+                                 f"'{key}' from")
+            mats = []
+            for i, m in enumerate(meta_list):
+                if key not in m:
+                    raise KeyError(f"metas[{i}] has no '{key}' (needed because "
+                                   f'{alt or key} was not passed); keys: {sorted(m)}')
+                t = _to_float64(m[key], f"metas[{i}]['{key}']", dev)
+                if tuple(t.shape) != shape:
+                    raise ValueError(f"metas[{i}]['{key}'] must have shape {shape}, got "
+                                     f'{tuple(t.shape)}')
+                mats.append(t)
+            return torch.stack(mats)
+
+        def check(t: Tensor, name: str, shape: tuple) -> Tensor:
+            if not isinstance(t, Tensor):
+                t = _to_float64(t, name, dev)
+            if tuple(t.shape) != shape:
+                raise ValueError(f'{name} must have shape {shape} (B, N from img_feats), got '
+                                 f'{tuple(t.shape)}')
+            return t.to(device=dev, dtype=torch.float64)
+
+        # lidar2img
+        if lidar2image is not None:
+            l2i = check(lidar2image, 'lidar2image', (b, n, 4, 4))
+        elif camera_intrinsics is not None and camera2lidar is not None:
+            if not isinstance(camera_intrinsics, Tensor) or camera_intrinsics.dim() != 4 or \
+                    tuple(camera_intrinsics.shape[:2]) != (b, n):
+                raise ValueError(f'camera_intrinsics must have shape ({b}, {n}, 4, 4), got '
+                                 f'{tuple(getattr(camera_intrinsics, "shape", ()))}')
+            l2i = lidar2img_from_intrinsics(camera_intrinsics.to(dev),
+                                            check(camera2lidar, 'camera2lidar', (b, n, 4, 4)))
+        elif meta_list is not None and all('lidar2img' in m for m in meta_list):
+            l2i = from_metas('lidar2img', (n, 4, 4), 'lidar2image')
+        elif meta_list is not None and all('cam2img' in m and 'lidar2cam' in m
+                                           for m in meta_list):
+            k = []
+            for i, m in enumerate(meta_list):
+                ki = _to_float64(m['cam2img'], f"metas[{i}]['cam2img']", dev)
+                if ki.dim() != 3 or ki.shape[0] != n or tuple(ki.shape[1:]) not in ((3, 3),
+                                                                                   (4, 4)):
+                    raise ValueError(f"metas[{i}]['cam2img'] must be ({n}, 3|4, 3|4), got "
+                                     f'{tuple(ki.shape)}')
+                k4 = torch.eye(4, dtype=torch.float64, device=dev).repeat(n, 1, 1)
+                k4[:, :ki.shape[1], :ki.shape[2]] = ki
+                k.append(k4)
+            l2i = torch.stack(k) @ from_metas('lidar2cam', (n, 4, 4), 'lidar2image')
+        elif meta_list is not None:
+            missing = [i for i, m in enumerate(meta_list) if 'lidar2img' not in m]
+            raise KeyError(f"metas[{missing[0]}] has no 'lidar2img' (nor 'cam2img' + "
+                           "'lidar2cam'), and lidar2image was not passed; keys: "
+                           f'{sorted(meta_list[missing[0]])}')
+        else:
+            raise ValueError('lidar2image is None and neither camera_intrinsics + camera2lidar '
+                             'nor metas were given')
+        # image augmentation: required (the images are always resized in practice)
+        if img_aug_matrix is not None:
+            aug = check(img_aug_matrix, 'img_aug_matrix', (b, n, 4, 4))
+        else:
+            aug = from_metas('img_aug_matrix', (n, 4, 4))
+        # BEV augmentation: identity when nobody recorded one (no BEV augmentation stage)
+        if lidar_aug_matrix is not None:
+            laug = check(lidar_aug_matrix, 'lidar_aug_matrix', (b, 4, 4))
+        elif meta_list is not None and all('lidar_aug_matrix' in m for m in meta_list):
+            laug = from_metas('lidar_aug_matrix', (4, 4))
+        elif meta_list is not None and any('lidar_aug_matrix' in m for m in meta_list):
+            i = next(i for i, m in enumerate(meta_list) if 'lidar_aug_matrix' not in m)
+            raise KeyError(f"metas[{i}] has no 'lidar_aug_matrix' but other samples have one")
+        else:
+            laug = torch.eye(4, dtype=torch.float64, device=dev).repeat(b, 1, 1)
+        stride = resolve_feature_stride((f_h, f_w), self._image_size(meta_list),
+                                        self.feature_stride)
+        rays = camera_rays((f_h, f_w), stride, l2i, aug, laug, dtype=torch.float32)
+        return x, rays
+
+    def _image_size(self, meta_list: list[dict] | None) -> tuple[int, int] | None:
+        if self.image_size is not None or self.feature_stride is not None:
+            return self.image_size
+        if meta_list is None:
+            return None
+        for key in ('pad_shape', 'img_shape'):
+            if all(key in m for m in meta_list):
+                shapes = []
+                for i, m in enumerate(meta_list):
+                    s = m[key]
+                    # mmdet3d may store one shape per view; the views share the input size
+                    if len(s) and isinstance(s[0], (tuple, list, np.ndarray)):
+                        if len({tuple(int(v) for v in e[:2]) for e in s}) != 1:
+                            raise ValueError(f"metas[{i}]['{key}'] has views of different "
+                                             f'sizes: {s!r}')
+                        s = s[0]
+                    if len(s) < 2:
+                        raise ValueError(f"metas[{i}]['{key}'] must be (H, W[, C]), got {s!r}")
+                    shapes.append((int(s[0]), int(s[1])))
+                if len(set(shapes)) != 1:
+                    raise ValueError(f"metas' '{key}' differs across the batch: {shapes}")
+                return shapes[0]
+        return None
+
+    # ---------------------------------------------------------------- helpers
+    def bev_grid_shapes(self) -> tuple[tuple[int, int], ...]:
+        """The ``(H, W)`` of every rendered scale."""
+        return self.bev_sizes

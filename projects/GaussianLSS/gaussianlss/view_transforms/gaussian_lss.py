@@ -1,0 +1,325 @@
+r"""GaussianLSS view transformer: per-pixel depth distributions as BEV Gaussians.
+
+Every feature pixel of every view predicts a feature vector, a categorical depth
+distribution ``p`` over ``D`` bin centres ``d_1..d_D`` and an opacity. Its ray
+``X(d) = o + d r`` (exact inverse of the camera model, :mod:`.camera_geometry`) turns the depth
+distribution into 3D points ``X_i = X(d_i)`` with weights ``p_i`` and hence into one Gaussian
+
+.. math::
+    \mu = \sum_i p_i X_i, \qquad
+    \Sigma = \frac{k^2}{9} \sum_i p_i (X_i - \mu)(X_i - \mu)^T .
+
+Because the ``X_i`` lie on one ray, ``X_i - \mu = (d_i - \bar d) r`` with the depth mean
+``\bar d = \sum p_i d_i`` and variance ``\sigma_d^2 = \sum p_i (d_i - \bar d)^2``, so
+
+.. math::
+    \mu = o + \bar d\, r, \qquad \Sigma = \frac{k^2}{9} \sigma_d^2\, r r^T ,
+
+a rank-one covariance along the ray. The splatting op draws a Gaussian out to 3 standard
+deviations, so its footprint spans ``\mu \pm k \sigma`` along the ray (``k`` =
+``error_tolerance``, default 0.5). In BEV pixels of a grid with ``S = diag(S_x, S_y)`` pixels
+per metre, the 2D Gaussian is ``\mu' = S (\mu_{xy} - (x_{min}, y_{min}))`` and
+``\Sigma' = S \Sigma_{xy} S^T + \delta I`` with a small dilation ``\delta`` (default
+0.3 px², as 3D Gaussian splatting's low-pass filter), which also makes the rank-one
+covariance positive definite. Gaussians with opacity below ``opacity_threshold`` are dropped
+before splatting; the rest are splatted with ``ops.rasterize_bev_gaussians`` at every scale of
+``bev_scales`` and fused (:class:`.common.MultiScaleFusion`).
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import torch
+from mmdet3d.registry import MODELS
+from torch import Tensor
+
+from ops import rasterize_bev_gaussians
+from .camera_geometry import CameraRays, bev_pixels_per_metre
+from .common import ViewTransformBase, make_branch
+
+__all__ = ['GaussianLSSTransform', 'depth_moments', 'point_set_gaussians', 'ray_gaussians',
+           'gaussians_to_bev', 'ray_gaussians_bev']
+
+
+def depth_moments(depth_probs: Tensor, depth_bins: Tensor) -> tuple[Tensor, Tensor]:
+    r"""Mean and variance of per-pixel depth distributions.
+
+    ``\bar d = \sum_i p_i d_i``, ``\sigma_d^2 = \sum_i p_i (d_i - \bar d)^2`` (the centred form:
+    no cancellation for peaked distributions far away).
+
+    Args:
+        depth_probs (Tensor[B, N, D, fH, fW]): probabilities over the bins (dim 2 sums to 1).
+        depth_bins (Tensor[D]): bin centres, metres.
+
+    Returns:
+        ``mean`` and ``var`` (Tensor[B, N, fH, fW]), metres and metres².
+    """
+    if depth_probs.dim() != 5 or depth_probs.shape[2] != depth_bins.numel():
+        raise ValueError(f'depth_probs must be (B, N, D={depth_bins.numel()}, fH, fW), got '
+                         f'{tuple(depth_probs.shape)}')
+    d = depth_bins.to(depth_probs).view(1, 1, -1, 1, 1)
+    mean = (depth_probs * d).sum(2)
+    var = (depth_probs * (d - mean.unsqueeze(2)).square()).sum(2)
+    return mean, var
+
+
+def point_set_gaussians(points: Tensor, weights: Tensor,
+                        error_tolerance: float = 0.5) -> tuple[Tensor, Tensor]:
+    r"""Gaussian of weighted 3D points (the general definition; a reference).
+
+    ``\mu = \sum_i w_i X_i``, ``\Sigma = (k^2/9) \sum_i w_i (X_i - \mu)(X_i - \mu)^T``.
+
+    Args:
+        points (Tensor[..., D, 3]): metres.
+        weights (Tensor[..., D]): summing to one over D.
+        error_tolerance: ``k``.
+
+    Returns:
+        ``mean`` (Tensor[..., 3]) and ``cov`` (Tensor[..., 3, 3]).
+    """
+    mean = (weights.unsqueeze(-1) * points).sum(-2)
+    delta = points - mean.unsqueeze(-2)
+    cov = torch.einsum('...d,...di,...dj->...ij', weights, delta, delta)
+    return mean, cov * (error_tolerance ** 2 / 9.0)
+
+
+def ray_gaussians(rays: CameraRays, depth_mean: Tensor, depth_var: Tensor,
+                  error_tolerance: float = 0.5) -> tuple[Tensor, Tensor]:
+    r"""3D Gaussians of depth distributions along rays: ``\mu = o + \bar d r``,
+    ``\Sigma = (k^2/9) \sigma_d^2 r r^T``.
+
+    Args:
+        rays: origins (B, N, 3), directions (B, N, fH, fW, 3).
+        depth_mean (Tensor[B, N, fH, fW]), depth_var (Tensor[B, N, fH, fW]): metres, metres².
+        error_tolerance: ``k``.
+
+    Returns:
+        ``mean`` (Tensor[B, N, fH, fW, 3]) and ``cov`` (Tensor[B, N, fH, fW, 3, 3]).
+    """
+    r = rays.directions
+    mean = rays.origins[:, :, None, None] + depth_mean.unsqueeze(-1) * r
+    scale = (error_tolerance ** 2 / 9.0) * depth_var
+    cov = scale[..., None, None] * r.unsqueeze(-1) * r.unsqueeze(-2)
+    return mean, cov
+
+
+def gaussians_to_bev(mean: Tensor, cov: Tensor, bev_range: Sequence[float],
+                     grid_size: Sequence[int], dilation: float = 0.3) -> tuple[Tensor, Tensor]:
+    r"""Project 3D Gaussians onto a BEV grid: ``\mu' = S(\mu_{xy} - min)``,
+    ``\Sigma' = S \Sigma_{xy} S^T + \delta I``.
+
+    Args:
+        mean (Tensor[..., 3]), cov (Tensor[..., 3, 3]): metres, metres².
+        bev_range: ``(x_min, y_min, x_max, y_max)``. grid_size: ``(H, W)``.
+        dilation: ``\delta``, px² added to the diagonal.
+
+    Returns:
+        ``means`` (Tensor[..., 2], pixels, x = column, y = row) and ``covs``
+        (Tensor[..., 3], ``(s_xx, s_xy, s_yy)`` px²), the op's layout.
+    """
+    sx, sy = bev_pixels_per_metre(bev_range, grid_size)
+    means = torch.stack([(mean[..., 0] - bev_range[0]) * sx,
+                         (mean[..., 1] - bev_range[1]) * sy], dim=-1)
+    covs = torch.stack([cov[..., 0, 0] * (sx * sx) + dilation, cov[..., 0, 1] * (sx * sy),
+                        cov[..., 1, 1] * (sy * sy) + dilation], dim=-1)
+    return means, covs
+
+
+def ray_gaussians_bev(rays: CameraRays, depth_mean: Tensor, depth_var: Tensor,
+                      error_tolerance: float, bev_range: Sequence[float],
+                      grid_size: Sequence[int], dilation: float = 0.3
+                      ) -> tuple[Tensor, Tensor]:
+    """:func:`ray_gaussians` followed by :func:`gaussians_to_bev`, without the 3x3 covariance.
+
+    ``s_xx = c S_x^2 r_x^2 + delta``, ``s_xy = c S_x S_y r_x r_y``, ``s_yy = c S_y^2 r_y^2 +
+    delta`` with ``c = (k^2/9) sigma_d^2``.
+
+    Returns:
+        ``means`` (Tensor[B, N, fH, fW, 2]) and ``covs`` (Tensor[B, N, fH, fW, 3]), BEV pixels.
+    """
+    sx, sy = bev_pixels_per_metre(bev_range, grid_size)
+    o, r = rays.origins[:, :, None, None], rays.directions
+    mx = (o[..., 0] + depth_mean * r[..., 0] - bev_range[0]) * sx
+    my = (o[..., 1] + depth_mean * r[..., 1] - bev_range[1]) * sy
+    c = (error_tolerance ** 2 / 9.0) * depth_var
+    rx, ry = r[..., 0] * sx, r[..., 1] * sy
+    covs = torch.stack([c * rx * rx + dilation, c * rx * ry, c * ry * ry + dilation], dim=-1)
+    return torch.stack([mx, my], dim=-1), covs
+
+
+@MODELS.register_module()
+class GaussianLSSTransform(ViewTransformBase):
+    r"""GaussianLSS view transformer (CVPR 2025): depth uncertainty as BEV Gaussians.
+
+    Three parallel conv branches on the image features predict per feature pixel a feature
+    (``out_channels``), depth logits over ``num_depth_bins`` bins and an opacity (sigmoid).
+    The depth distribution ``p = softmax(logits)`` along the pixel's ray becomes one Gaussian
+    (module docstring), dropped if its opacity is below ``opacity_threshold``, else splatted
+    with ``ops.rasterize_bev_gaussians`` at each grid of ``bev_scales``; the renders are
+    upsampled to the finest grid and fused (:class:`.common.MultiScaleFusion`; with one scale,
+    e.g. ``bev_scales=(200,)``, the render is the output, as in the official code).
+
+    Pixel convention: feature pixel ``(i, j)`` of stride ``s`` is the image point
+    ``((j + 0.5) s_x, (i + 0.5) s_y)`` of the augmented image (not the official code's
+    ``linspace(0, 1) * size``). BEV frame: augmented LiDAR frame, output column along x, row
+    along y, pixel ``(r, c)`` centred at ``(x_min + (c + 0.5) res_x, y_min + (r + 0.5) res_y)``.
+
+    Args:
+        in_channels: image feature channels ``C_in``.
+        out_channels: feature channels ``C`` of the Gaussians and of the output.
+        image_size: ``(H, W)`` input image size in pixels (stride = image / feature size); if
+            None, from ``metas`` ``pad_shape``/``img_shape``.
+        feature_stride: explicit stride, overrides ``image_size``.
+        depth_range: ``(d_min, d_max)`` metres of camera depth (default 1-61).
+        num_depth_bins: ``D`` (default 64); the bin centres are used.
+        error_tolerance: ``k`` (default 0.5): the footprint spans ``mu +- k sigma``.
+        cov_dilation: px² added to the diagonal of every BEV covariance (default 0.3).
+        opacity_threshold: Gaussians with opacity below it are not splatted (default 0.01).
+        bev_range: ``(x_min, y_min, x_max, y_max)`` metres (default +-50).
+        bev_scales: grid sizes (``n`` for ``n x n``, or ``(H, W)``) over ``bev_range``
+            (default ``(50, 100, 200)``: 2 m, 1 m, 0.5 m).
+        blend: the op's compositing, ``'alpha'`` (default, as the official code) or ``'sum'``.
+        multi_scale_fusion: ``'conv'`` (default; concat + 1x1 conv initialised to the mean) or
+            ``'mean'``.
+        mid_channels: width of the branches (default 128); None for single 1x1 convs.
+        num_res_blocks: bottleneck blocks per branch (default 3, as the official code).
+        norm_cfg: norm of the branch conv blocks (default BN).
+        init_cfg: mmengine init config.
+
+    Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` (detached) holds
+    ``opacity``, ``depth_mean``, ``depth_var`` (B, N, fH, fW), ``depth`` probabilities
+    (B, N, D, fH, fW), ``num_gaussians`` (all B*N*fH*fW candidates), ``num_gaussians_retained``
+    (splatted), ``num_gaussians_retained_per_sample`` (B,), ``retained_fraction``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int = 128,
+                 image_size: Sequence[int] | None = None,
+                 feature_stride: float | Sequence[float] | None = None,
+                 depth_range: Sequence[float] = (1.0, 61.0), num_depth_bins: int = 64,
+                 error_tolerance: float = 0.5, cov_dilation: float = 0.3,
+                 opacity_threshold: float = 0.01,
+                 bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
+                 bev_scales: Sequence[Any] = (50, 100, 200), blend: str = 'alpha',
+                 multi_scale_fusion: str = 'conv', mid_channels: int | None = 128,
+                 num_res_blocks: int = 3, norm_cfg: dict | None = None,
+                 init_cfg: Any = None) -> None:
+        super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
+                         num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
+                         init_cfg)
+        if not error_tolerance > 0:
+            raise ValueError(f'error_tolerance (k) must be > 0, got {error_tolerance}')
+        if not cov_dilation > 0:
+            raise ValueError(f'cov_dilation must be > 0 px² (it makes the rank-one BEV '
+                             f'covariance positive definite), got {cov_dilation}')
+        if not 0.0 <= opacity_threshold < 1.0:
+            raise ValueError(f'opacity_threshold must be in [0, 1), got {opacity_threshold}')
+        if blend not in ('alpha', 'sum'):
+            raise ValueError(f"blend must be 'alpha' or 'sum', got {blend!r}")
+        self.error_tolerance = float(error_tolerance)
+        self.cov_dilation = float(cov_dilation)
+        self.opacity_threshold = float(opacity_threshold)
+        self.blend = blend
+        args = (mid_channels, num_res_blocks, self.norm_cfg)
+        self.feat_branch = make_branch(in_channels, out_channels, *args)
+        self.depth_branch = make_branch(in_channels, num_depth_bins, *args)
+        self.opacity_branch = make_branch(in_channels, 1, *args)
+
+    def predict(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Run the three branches.
+
+        Args:
+            x (Tensor[B, N, C_in, fH, fW]): image features.
+
+        Returns:
+            ``features`` (Tensor[B, N, C, fH, fW]), ``depth_logits`` (Tensor[B, N, D, fH, fW]),
+            ``opacity`` (Tensor[B, N, fH, fW], in (0, 1)).
+        """
+        b, n = x.shape[:2]
+        flat = x.flatten(0, 1)
+        feats = self.feat_branch(flat)
+        logits = self.depth_branch(flat)
+        opacity = self.opacity_branch(flat).sigmoid()
+        return (feats.unflatten(0, (b, n)), logits.unflatten(0, (b, n)),
+                opacity.unflatten(0, (b, n)).squeeze(2))
+
+    def splat(self, features: Tensor, depth_probs: Tensor, opacity: Tensor,
+              rays: CameraRays) -> Tensor:
+        """Gaussians from the predictions, splatted at every scale and fused.
+
+        Args:
+            features (Tensor[B, N, C, fH, fW]): per-pixel features.
+            depth_probs (Tensor[B, N, D, fH, fW]): depth distributions over ``depth_bins``.
+            opacity (Tensor[B, N, fH, fW]): in [0, 1].
+            rays: the pixels' rays (:func:`.camera_geometry.camera_rays`).
+
+        Returns:
+            Tensor[B, C, H, W] on the finest grid; fills ``self.last_aux``.
+        """
+        b, n, c, f_h, f_w = features.shape
+        # the op runs in float32/64; under autocast the branches may hand us half precision
+        dtype = torch.float64 if features.dtype == torch.float64 else torch.float32
+        probs = depth_probs.to(dtype)
+        mean, var = depth_moments(probs, self.depth_bins)
+        rays = CameraRays(rays.origins.to(dtype), rays.directions.to(dtype))
+        opac = opacity.to(dtype)
+
+        keep = (opac > self.opacity_threshold).flatten()
+        idx = keep.nonzero().squeeze(1)
+        feats = features.to(dtype).permute(0, 1, 3, 4, 2).reshape(-1, c).index_select(0, idx)
+        opac_k = opac.flatten().index_select(0, idx)
+        batch_ids = torch.div(idx, n * f_h * f_w, rounding_mode='floor')
+        maps = []
+        for size in self.bev_sizes:  # a handful of scales, not a hot loop
+            means, covs = ray_gaussians_bev(rays, mean, var, self.error_tolerance,
+                                            self.bev_range, size, self.cov_dilation)
+            maps.append(rasterize_bev_gaussians(
+                means.reshape(-1, 2).index_select(0, idx).contiguous(),
+                covs.reshape(-1, 3).index_select(0, idx).contiguous(),
+                feats.contiguous(), opac_k.contiguous(), batch_ids, b, size[0], size[1],
+                self.blend))
+        out = self.fusion(maps, self.output_size)
+
+        total = keep.numel()
+        retained = int(idx.numel())
+        self.last_aux = dict(
+            opacity=opac.detach(), depth_mean=mean.detach(), depth_var=var.detach(),
+            depth=probs.detach(), num_gaussians=total, num_gaussians_retained=retained,
+            num_gaussians_retained_per_sample=keep.view(b, -1).sum(1).detach(),
+            retained_fraction=retained / max(total, 1))
+        return out
+
+    def forward(self, img_feats: Any, points: Any = None, lidar2image: Tensor | None = None,
+                camera_intrinsics: Tensor | None = None, camera2lidar: Tensor | None = None,
+                img_aug_matrix: Tensor | None = None, lidar_aug_matrix: Tensor | None = None,
+                metas: Any = None, **kwargs) -> Tensor:
+        """Lift multi-view image features to a BEV feature map.
+
+        The argument order is mmdet3d BEVFusion's ``view_transform`` call, so this module can
+        replace its ``LSSTransform``.
+
+        Args:
+            img_feats (Tensor[B, N, C_in, fH, fW]): image features (also a list/tuple holding
+                it first, or Tensor[B*N, C_in, fH, fW] with N from the matrices/metas).
+            points: unused (BEVFusion passes the LiDAR points).
+            lidar2image (Tensor[B, N, 4, 4]): ``cam2img @ lidar2cam``; None: from
+                ``camera_intrinsics`` + ``camera2lidar`` or ``metas['lidar2img']``.
+            camera_intrinsics (Tensor[B, N, 4, 4]): ``cam2img``, used only without
+                ``lidar2image``.
+            camera2lidar (Tensor[B, N, 4, 4]): used only without ``lidar2image``.
+            img_aug_matrix (Tensor[B, N, 4, 4]): image augmentation (BEVFusion layout);
+                None: ``metas['img_aug_matrix']`` (required there).
+            lidar_aug_matrix (Tensor[B, 4, 4]): BEV augmentation; None:
+                ``metas['lidar_aug_matrix']`` or the identity.
+            metas (list[dict]): per-sample metainfo with numpy ``cam2img``, ``lidar2cam``,
+                ``lidar2img``, ``cam2lidar``, ``img_aug_matrix`` (N, 4, 4),
+                ``lidar_aug_matrix`` (4, 4), ``img_shape``/``pad_shape`` (data samples with
+                ``.metainfo`` are accepted too).
+
+        Returns:
+            Tensor[B, out_channels, H, W], the finest grid of ``bev_scales``.
+        """
+        x, rays = self.parse_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
+                                    img_aug_matrix, lidar_aug_matrix, metas)
+        feats, logits, opacity = self.predict(x)
+        probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
+        return self.splat(feats, probs, opacity, rays)
