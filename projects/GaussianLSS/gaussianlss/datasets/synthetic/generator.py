@@ -282,7 +282,10 @@ def generate(out_dir: str | os.PathLike, cfg: SynthConfig, seed: int = 0,
             f'{net.extent[1]:.0f} m, {len(expansion["lane"])} lanes')
         _STATE.update(cams=cams, lidar=lidar, tex=GroundTexture(texture, materials, MAP_RES),
                       quality=cfg.jpeg_quality)
-        pool = mp.get_context('fork').Pool(workers) if workers > 1 else None
+        # Workers inherit the location's texture and camera models by fork; without fork
+        # (non-POSIX platforms) the keyframes render in this process.
+        use_pool = workers > 1 and 'fork' in mp.get_all_start_methods()
+        pool = mp.get_context('fork').Pool(workers) if use_pool else None
         try:
             for scene_name in scenes:
                 log_name, scene_loc = MINI_SCENES[scene_name]
