@@ -88,5 +88,6 @@ def make_metas(batch: int, num_views: int = 6, img_aug: str = 'fit',
     return metas
 
 
-def stack_meta(metas: list[dict], key: str) -> torch.Tensor:
-    return torch.as_tensor(np.stack([m[key] for m in metas]), dtype=torch.float32)
+def stack_meta(metas: list[dict], key: str, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """``key`` of every sample as one (B, ...) tensor (float32, as a collated batch)."""
+    return torch.as_tensor(np.stack([m[key] for m in metas]), dtype=dtype)

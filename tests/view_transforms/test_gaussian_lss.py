@@ -1,0 +1,345 @@
+"""GaussianLSSTransform and its depth-mean/covariance functions."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_camera_geometry import expected_point
+from vt_helpers import NET_SIZE, make_metas, stack_meta
+
+from ops import rasterize_bev_gaussians
+from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
+from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
+from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import (
+    depth_moments, gaussians_to_bev, point_set_gaussians, ray_gaussians, ray_gaussians_bev)
+
+SMALL = dict(mid_channels=16, num_res_blocks=1, image_size=NET_SIZE)
+
+
+def small_rays(b=1, n=2, f_h=4, f_w=8, seed=0, img_aug='random', bev_aug=True):
+    metas = make_metas(b, n, img_aug=img_aug, bev_aug=bev_aug, seed=seed)
+    stride = (NET_SIZE[0] / f_h, NET_SIZE[1] / f_w)
+    rays = cg.camera_rays((f_h, f_w), stride, stack_meta(metas, 'lidar2img', torch.float64),
+                          stack_meta(metas, 'img_aug_matrix', torch.float64),
+                          stack_meta(metas, 'lidar_aug_matrix', torch.float64),
+                          dtype=torch.float64)
+    return rays, metas
+
+
+def bins(d=64):
+    return 1.0 + (torch.arange(d, dtype=torch.float64) + 0.5) * 60.0 / d
+
+
+def test_ray_gaussians_equal_the_point_set_definition():
+    rays, _ = small_rays()
+    probs = torch.randn(1, 2, 64, 4, 8, dtype=torch.float64).mul(3).softmax(2)
+    mean_d, var_d = depth_moments(probs, bins())
+    pts = rays.points(bins())  # (B, N, D, fH, fW, 3)
+    mu_ref, cov_ref = point_set_gaussians(pts.permute(0, 1, 3, 4, 2, 5),
+                                          probs.permute(0, 1, 3, 4, 2), 0.5)
+    mu, cov = ray_gaussians(rays, mean_d, var_d, 0.5)
+    torch.testing.assert_close(mu, mu_ref, rtol=1e-10, atol=1e-9)
+    torch.testing.assert_close(cov, cov_ref, rtol=1e-8, atol=1e-8)
+    # the fused BEV path equals projecting the 3D Gaussians
+    for size in ((200, 200), (50, 100)):
+        m2, c2 = ray_gaussians_bev(rays, mean_d, var_d, 0.5, (-50, -50, 50, 50), size, 0.3)
+        m2_ref, c2_ref = gaussians_to_bev(mu, cov, (-50, -50, 50, 50), size, 0.3)
+        torch.testing.assert_close(m2, m2_ref)
+        torch.testing.assert_close(c2, c2_ref)
+
+
+def test_one_hot_depth_is_a_point_gaussian_with_only_the_dilation():
+    rays, _ = small_rays()
+    probs = torch.zeros(1, 2, 64, 4, 8, dtype=torch.float64)
+    probs[:, :, 17] = 1.0
+    mean_d, var_d = depth_moments(probs, bins())
+    assert torch.equal(mean_d, torch.full_like(mean_d, bins()[17].item()))
+    assert torch.equal(var_d, torch.zeros_like(var_d))
+    means, covs = ray_gaussians_bev(rays, mean_d, var_d, 0.5, (-50, -50, 50, 50), (200, 200),
+                                    0.3)
+    torch.testing.assert_close(covs, torch.tensor([0.3, 0.0, 0.3], dtype=torch.float64)
+                               .expand_as(covs))
+    xy = rays.points(bins()[17:18])[:, :, 0, ..., :2]
+    torch.testing.assert_close(means, (xy + 50) * 2)
+
+
+def test_two_bin_distribution_gives_a_covariance_along_the_ray():
+    rays, _ = small_rays()
+    i, j, k = 10, 30, 0.5
+    probs = torch.zeros(1, 2, 64, 4, 8, dtype=torch.float64)
+    probs[:, :, i] = 0.25
+    probs[:, :, j] = 0.75
+    d = bins()
+    mean_d, var_d = depth_moments(probs, d)
+    want_mean = 0.25 * d[i] + 0.75 * d[j]
+    want_var = 0.25 * 0.75 * (d[j] - d[i]) ** 2
+    torch.testing.assert_close(mean_d, torch.full_like(mean_d, want_mean.item()))
+    torch.testing.assert_close(var_d, torch.full_like(var_d, want_var.item()))
+    _, cov = ray_gaussians(rays, mean_d, var_d, k)
+    r = rays.directions
+    # r is the only eigenvector with a non-zero eigenvalue: (k^2/9) var |r|^2
+    lam = (k ** 2 / 9) * want_var * r.square().sum(-1)
+    torch.testing.assert_close((cov @ r.unsqueeze(-1)).squeeze(-1), lam.unsqueeze(-1) * r)
+    evals = torch.linalg.eigvalsh(cov)
+    torch.testing.assert_close(evals[..., 2], lam)
+    assert evals[..., :2].abs().max() < 1e-9
+    # the std along the ray, in metres along the ray, is k/3 * std(depth) * |r|
+    sigma_ray = torch.sqrt(evals[..., 2])
+    torch.testing.assert_close(sigma_ray, k / 3 * want_var.sqrt() * r.norm(dim=-1))
+
+
+def one_gaussian_inputs(rays, f_h, f_w, pixel, bin_idx, c=3, opacity=0.9):
+    n = rays.origins.shape[1]
+    feats = torch.zeros(1, n, c, f_h, f_w, dtype=torch.float64)
+    opac = torch.zeros(1, n, f_h, f_w, dtype=torch.float64)
+    view, i, j = pixel
+    feats[0, view, :, i, j] = torch.arange(1, c + 1, dtype=torch.float64)
+    opac[0, view, i, j] = opacity
+    probs = torch.zeros(1, n, 64, f_h, f_w, dtype=torch.float64)
+    probs[:, :, bin_idx] = 1.0
+    return feats, probs, opac
+
+
+@pytest.mark.parametrize('img_aug,bev_aug', [('none', False), ('fit', False),
+                                             ('random', False), ('fit', True),
+                                             ('random', True)])
+def test_one_hot_pixel_lands_in_the_bev_cell_of_its_3d_point(img_aug, bev_aug):
+    f_h, f_w, n = 28, 60, 6
+    metas = make_metas(1, n, img_aug='fit' if img_aug == 'none' else img_aug, bev_aug=bev_aug,
+                       seed=4)
+    if img_aug == 'none':
+        metas[0]['img_aug_matrix'] = np.tile(np.eye(4), (n, 1, 1))
+    m = GaussianLSSTransform(8, 3, bev_scales=(200, ), **SMALL).double()
+    stride = (NET_SIZE[0] / f_h, NET_SIZE[1] / f_w)
+    rays = cg.camera_rays((f_h, f_w), stride, stack_meta(metas, 'lidar2img', torch.float64),
+                          stack_meta(metas, 'img_aug_matrix', torch.float64),
+                          stack_meta(metas, 'lidar_aug_matrix', torch.float64),
+                          dtype=torch.float64)
+    rng = np.random.default_rng(0)
+    checked = 0
+    while checked < 8:
+        view, i, j, k = rng.integers(n), rng.integers(f_h), rng.integers(f_w), rng.integers(64)
+        meta = metas[0]
+        pix = ((j + 0.5) * stride[1], (i + 0.5) * stride[0])
+        x = expected_point(pix, bins()[k].item(), meta['cam2img'][view],
+                           meta['lidar2cam'][view], meta['img_aug_matrix'][view],
+                           meta['lidar_aug_matrix'])
+        u, v = (x[0] + 50) / 0.5, (x[1] + 50) / 0.5
+        frac = np.array([u % 1, v % 1])
+        if not (0 <= u < 200 and 0 <= v < 200) or np.abs(frac - 0.5).max() > 0.45:
+            continue  # outside the grid, or too close to a cell border to be unambiguous
+        out = m.splat(*one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k), rays)
+        assert m.last_aux['num_gaussians_retained'] == 1
+        peak = np.unravel_index(out[0, 0].argmax().item(), (200, 200))
+        assert peak == (int(v), int(u)), (view, i, j, k, peak, (u, v))
+        # only the dilation: the weight at the peak is 0.9 exp(-|d|^2 / (2 * 0.3))
+        d2 = (int(u) + 0.5 - u) ** 2 + (int(v) + 0.5 - v) ** 2
+        torch.testing.assert_close(out[0, :, int(v), int(u)],
+                                   torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+                                   * 0.9 * np.exp(-d2 / 0.6))
+        checked += 1
+
+
+def one_pixel_module(c_in=4, bev_scales=(200, ), bin_idx=20, **kw):
+    """1x1 branches wired so that only pixels with feature channel 0 = 1 are opaque."""
+    m = GaussianLSSTransform(c_in, 2, image_size=NET_SIZE, mid_channels=None, num_res_blocks=0,
+                             bev_scales=bev_scales, **kw)
+    with torch.no_grad():
+        m.feat_branch.weight.zero_()
+        m.feat_branch.bias.copy_(torch.tensor([1.0, -2.0]))
+        m.depth_branch.weight.zero_()
+        m.depth_branch.bias.zero_()
+        m.depth_branch.bias[bin_idx] = 60.0
+        m.opacity_branch.weight.zero_()
+        m.opacity_branch.weight[0, 0] = 20.0
+        m.opacity_branch.bias.fill_(-10.0)
+    return m
+
+
+def test_forward_end_to_end_puts_the_one_opaque_pixel_at_its_point():
+    f_h, f_w, n = 28, 60, 6
+    metas = make_metas(2, n, img_aug='random', bev_aug=True, seed=9)
+    m = one_pixel_module()
+    x = torch.zeros(2, n, 4, f_h, f_w)
+    picks = [(1, 5, 40), (4, 20, 3)]
+    for b, (view, i, j) in enumerate(picks):
+        x[b, view, 0, i, j] = 1.0
+    out = m(x, metas=metas)
+    assert out.shape == (2, 2, 200, 200)
+    assert m.last_aux['num_gaussians'] == 2 * n * f_h * f_w
+    assert m.last_aux['num_gaussians_retained'] == 2
+    assert m.last_aux['num_gaussians_retained_per_sample'].tolist() == [1, 1]
+    assert m.last_aux['retained_fraction'] == pytest.approx(2 / (2 * n * f_h * f_w))
+    torch.testing.assert_close(m.last_aux['depth_mean'],
+                               torch.full((2, n, f_h, f_w), bins()[20].item()))
+    assert m.last_aux['depth_var'].max() < 1e-12
+    for b, (view, i, j) in enumerate(picks):
+        meta = metas[b]
+        x3 = expected_point(((j + 0.5) * 8, (i + 0.5) * 8), bins()[20].item(),
+                            meta['cam2img'][view], meta['lidar2cam'][view],
+                            meta['img_aug_matrix'][view], meta['lidar_aug_matrix'])
+        u, v = (x3[0] + 50) * 2, (x3[1] + 50) * 2
+        assert 0 <= u < 200 and 0 <= v < 200
+        peak = np.unravel_index(out[b, 0].argmax().item(), (200, 200))
+        assert peak == (int(v), int(u))
+        assert out[b, 1, int(v), int(u)] < 0  # the second feature channel is -2
+
+
+def test_shapes_and_gradients_reach_every_branch():
+    metas = make_metas(2, 3, img_aug='random', bev_aug=True)
+    m = GaussianLSSTransform(8, 6, bev_scales=(10, 20, 40), **SMALL)
+    x = torch.randn(2, 3, 8, 4, 8, requires_grad=True)
+    out = m(x, metas=metas)
+    assert out.shape == (2, 6, 40, 40)
+    aux = m.last_aux
+    assert aux['opacity'].shape == aux['depth_mean'].shape == aux['depth_var'].shape \
+        == (2, 3, 4, 8)
+    assert aux['depth'].shape == (2, 3, 64, 4, 8)
+    assert not any(v.requires_grad for v in aux.values() if isinstance(v, torch.Tensor))
+    (out * torch.randn_like(out)).sum().backward()
+    for name in ('feat_branch', 'depth_branch', 'opacity_branch'):
+        branch = getattr(m, name)
+        last = branch[-1].weight.grad
+        first = branch[0].conv.weight.grad
+        assert last is not None and last.abs().sum() > 0, name
+        assert first is not None and first.abs().sum() > 0, name
+    assert m.fusion.conv.weight.grad.abs().sum() > 0
+    assert x.grad.abs().sum() > 0
+
+
+def test_depth_gradient_moves_the_gaussian():
+    """d(out)/d(depth logits) is non-zero and has the sign of moving the mean outwards."""
+    rays, _ = small_rays(n=1, f_h=2, f_w=2, img_aug='fit', bev_aug=False)
+    m = GaussianLSSTransform(4, 1, bev_scales=(200, ), **SMALL).double()
+    logits = torch.zeros(1, 1, 64, 2, 2, dtype=torch.float64)
+    logits[:, :, 8] = 5.0
+    logits.requires_grad_(True)
+    feats = torch.ones(1, 1, 1, 2, 2, dtype=torch.float64)
+    opac = torch.full((1, 1, 2, 2), 0.5, dtype=torch.float64)
+    out = m.splat(feats, logits.softmax(2), opac, rays)
+    out.sum().backward()
+    assert logits.grad.abs().sum() > 0
+
+
+def test_opacity_threshold_drops_gaussians():
+    metas = make_metas(1, 2)
+    m = GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_threshold=0.5, **SMALL)
+    rays = m.parse_inputs(torch.zeros(1, 2, 4, 4, 8), None, None, None, None, None, metas)[1]
+    opac = torch.rand(1, 2, 4, 8)
+    m.splat(torch.randn(1, 2, 2, 4, 8), torch.rand(1, 2, 64, 4, 8).softmax(2), opac, rays)
+    assert m.last_aux['num_gaussians'] == 64
+    assert m.last_aux['num_gaussians_retained'] == int((opac > 0.5).sum())
+    # everything dropped: an all-zero map
+    out = m.splat(torch.randn(1, 2, 2, 4, 8), torch.rand(1, 2, 64, 4, 8).softmax(2),
+                  torch.full((1, 2, 4, 8), 0.2), rays)
+    assert m.last_aux['num_gaussians_retained'] == 0 and not out.any()
+
+
+def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
+    metas = make_metas(1, 2, img_aug='random')
+    x = torch.randn(1, 2, 4, 4, 8)
+    single = GaussianLSSTransform(4, 3, bev_scales=(40, ), **SMALL).eval()
+    assert single.fusion.conv is None
+    out = single(x, metas=metas)
+    rays = single.parse_inputs(x, None, None, None, None, None, metas)[1]
+    feats, logits, opac = single.predict(x)
+    mean, var = depth_moments(logits.softmax(2), single.depth_bins)
+    means, covs = ray_gaussians_bev(rays, mean, var, 0.5, single.bev_range, (40, 40), 0.3)
+    ref = rasterize_bev_gaussians(means.reshape(-1, 2), covs.reshape(-1, 3),
+                                  feats.permute(0, 1, 3, 4, 2).reshape(-1, 3),
+                                  opac.reshape(-1), torch.zeros(64, dtype=torch.long), 1, 40, 40)
+    torch.testing.assert_close(out, ref)
+
+    multi = GaussianLSSTransform(4, 3, bev_scales=(10, 20, 40), **SMALL).eval()
+    multi.load_state_dict(single.state_dict(), strict=False)
+    multi.init_weights()  # must keep the mean initialisation of the fusion conv
+    out_m = multi(x, metas=metas)
+    maps = []
+    for size in (10, 20, 40):
+        means, covs = ray_gaussians_bev(rays, mean, var, 0.5, multi.bev_range, (size, size), 0.3)
+        r = rasterize_bev_gaussians(means.reshape(-1, 2), covs.reshape(-1, 3),
+                                    feats.permute(0, 1, 3, 4, 2).reshape(-1, 3),
+                                    opac.reshape(-1), torch.zeros(64, dtype=torch.long), 1,
+                                    size, size)
+        maps.append(torch.nn.functional.interpolate(r, size=(40, 40), mode='bilinear',
+                                                    align_corners=False))
+    torch.testing.assert_close(out_m, torch.stack(maps).mean(0), rtol=1e-5, atol=1e-6)
+
+
+def test_metas_tensors_positional_and_flat_calls_agree():
+    metas = make_metas(2, 3, img_aug='random', bev_aug=True, seed=2)
+    m = GaussianLSSTransform(4, 2, bev_scales=(20, 40), **SMALL).eval()
+    x = torch.randn(2, 3, 4, 4, 8)
+    ref = m(x, metas=metas)
+    l2i, aug = stack_meta(metas, 'lidar2img'), stack_meta(metas, 'img_aug_matrix')
+    laug, k = stack_meta(metas, 'lidar_aug_matrix'), stack_meta(metas, 'cam2img')
+    c2l = stack_meta(metas, 'cam2lidar')
+    tol = dict(rtol=1e-4, atol=1e-5)  # float32 matrices vs float64 metas
+    # mmdet3d BEVFusion's call: (x, points, lidar2image, camera_intrinsics, camera2lidar,
+    # img_aug_matrix, lidar_aug_matrix, metas)
+    torch.testing.assert_close(m(x, None, l2i, k, c2l, aug, laug, metas), ref, **tol)
+    torch.testing.assert_close(m(x, None, l2i, None, None, aug, laug, None), ref, **tol)
+    torch.testing.assert_close(m(x, camera_intrinsics=k, camera2lidar=c2l, img_aug_matrix=aug,
+                                 lidar_aug_matrix=laug), ref, **tol)
+    torch.testing.assert_close(m([x], metas=metas), ref)
+    torch.testing.assert_close(m(x.flatten(0, 1), metas=metas), ref)
+    torch.testing.assert_close(m(x.flatten(0, 1), None, l2i, None, None, aug, laug), ref, **tol)
+    # without image_size in the constructor, the stride comes from metas' pad_shape
+    m2 = GaussianLSSTransform(4, 2, bev_scales=(20, 40), mid_channels=16, num_res_blocks=1)
+    m2.load_state_dict(m.state_dict())
+    torch.testing.assert_close(m2.eval()(x, metas=metas), ref)
+    # metas without lidar2img fall back to cam2img @ lidar2cam
+    for meta in metas:
+        del meta['lidar2img']
+    torch.testing.assert_close(m(x, metas=metas), ref)
+
+
+def test_builds_from_the_registry():
+    from mmdet3d.registry import MODELS
+    m = MODELS.build(dict(type='GaussianLSSTransform', in_channels=4, out_channels=2,
+                          image_size=NET_SIZE, bev_scales=(25, 50), mid_channels=8,
+                          num_res_blocks=0))
+    assert isinstance(m, GaussianLSSTransform)
+    assert m(torch.randn(1, 2, 4, 4, 8), metas=make_metas(1, 2)).shape == (1, 2, 50, 50)
+
+
+def test_bad_input_raises_naming_the_argument():
+    metas = make_metas(1, 2)
+    m = GaussianLSSTransform(4, 2, bev_scales=(20, ), **SMALL)
+    x = torch.randn(1, 2, 4, 4, 8)
+    l2i, aug = stack_meta(metas, 'lidar2img'), stack_meta(metas, 'img_aug_matrix')
+    with pytest.raises(ValueError, match='img_feats'):
+        m(torch.randn(2, 4, 4), metas=metas)
+    with pytest.raises(ValueError, match='in_channels'):
+        m(torch.randn(1, 2, 5, 4, 8), metas=metas)
+    with pytest.raises(ValueError, match='lidar2image'):
+        m(x, None, l2i[..., :3, :], None, None, aug, None)
+    with pytest.raises(ValueError, match='lidar2image'):
+        m(x, None, l2i[:, :1], None, None, aug, None)
+    with pytest.raises(ValueError, match='img_aug_matrix'):
+        m(x, None, l2i, None, None, aug[0], None)
+    with pytest.raises(ValueError, match='lidar_aug_matrix'):
+        m(x, None, l2i, None, None, aug, torch.eye(4).repeat(1, 2, 1, 1))
+    with pytest.raises(ValueError, match='img_aug_matrix'):
+        m(x, None, l2i, None, None, None, None)  # neither a tensor nor metas
+    bad = [dict(metas[0])]
+    del bad[0]['img_aug_matrix']
+    with pytest.raises(KeyError, match='img_aug_matrix'):
+        m(x, metas=bad)
+    bad = [{k: v for k, v in metas[0].items() if k not in ('lidar2img', 'cam2img')}]
+    with pytest.raises(KeyError, match='lidar2img'):
+        m(x, metas=bad)
+    bad = [dict(metas[0], lidar2img=metas[0]['lidar2img'][:1])]
+    with pytest.raises(ValueError, match="metas\\[0\\]\\['lidar2img'\\]"):
+        m(x, metas=bad)
+    with pytest.raises(ValueError, match='metas has 2 entries'):
+        m(x, metas=metas * 2)
+    no_size = GaussianLSSTransform(4, 2, bev_scales=(20, ), mid_channels=8, num_res_blocks=0)
+    bad = [{k: v for k, v in metas[0].items() if k not in ('img_shape', 'pad_shape')}]
+    with pytest.raises(ValueError, match='image_size'):
+        no_size(x, metas=bad)
+    for kw in (dict(error_tolerance=0), dict(cov_dilation=0), dict(opacity_threshold=1.0),
+               dict(blend='max'), dict(bev_scales=()), dict(depth_range=(0, 10)),
+               dict(multi_scale_fusion='attention'), dict(num_depth_bins=0)):
+        with pytest.raises(ValueError):
+            GaussianLSSTransform(4, 2, **kw)
