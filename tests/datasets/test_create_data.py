@@ -107,8 +107,8 @@ def test_infos_follow_the_tables(infos, synthetic_root):
             assert info['map_location'] == nusc.get('log', scene['log_token'])['location']
             assert info['scene_token'] == scene['token']
             anns = [nusc.get('sample_annotation', t) for t in sample['anns']]
-            names = [a['category_name'] for a in anns]
-            assert [i['category_name'] for i in info['instances']] == names
+            categories = [a['category_name'] for a in anns]
+            assert [i['category_name'] for i in info['instances']] == categories
             assert [i['visibility'] for i in info['instances']] == [int(a['visibility_token'])
                                                                     for a in anns]
 
