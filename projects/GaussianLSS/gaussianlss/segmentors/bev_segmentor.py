@@ -10,7 +10,7 @@ Data flow for B samples of N views::
     bev_head        -> dict of logits (see GaussianLSSBEVSegHead)
 
 The camera matrices come from each sample's metainfo (written by the data pipeline) and are
-passed to the view transformer as float32 tensors: ``lidar2image`` = ``lidar2img``
+passed to the view transformer as float64 tensors: ``lidar2image`` = ``lidar2img``
 (B, N, 4, 4), ``camera_intrinsics`` = ``cam2img``, ``camera2lidar`` = ``cam2lidar``,
 ``img_aug_matrix`` (B, N, 4, 4) and ``lidar_aug_matrix`` (B, 4, 4) (BEVFusion names), with
 ``metas`` the list of metainfo dicts.
@@ -142,7 +142,8 @@ class GaussianLSSSegmentor(Base3DDetector):
         imgs = batch_inputs_dict['imgs']
         img_feats = self.extract_img_feat(imgs)
         metas = [s.metainfo for s in batch_data_samples]
-        mats = stack_camera_matrices(metas, imgs.shape[1], imgs.device)
+        # float64: the view transformer inverts these matrices (camera geometry in double).
+        mats = stack_camera_matrices(metas, imgs.shape[1], imgs.device, torch.float64)
         bev = self.view_transform(img_feats, points=None, metas=metas, **mats)
         if self.bev_decoder is not None:
             bev = self.bev_decoder(bev)

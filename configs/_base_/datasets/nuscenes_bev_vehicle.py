@@ -1,0 +1,56 @@
+# nuScenes BEV segmentation data: six cameras at 224x480, BEV +-50 m at 0.5 m (200 x 200),
+# targets for the 'vehicle' and 'pedestrian' groups (map layers: see nuscenes_bev_map.py).
+dataset_type = 'GaussianLSSNuScenesDataset'
+data_root = 'data/nuscenes/'
+camera_order = ['CAM_FRONT_LEFT', 'CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_BACK_LEFT', 'CAM_BACK',
+                'CAM_BACK_RIGHT']
+image_size = (224, 480)
+bev_range = (-50.0, -50.0, 50.0, 50.0)
+bev_resolution = 0.5
+backend_args = None
+
+train_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    dict(type='LoadGaussianLSSAnnotations3D'),
+    # fit the width (1600 -> 480) with a little scale jitter, keep the bottom, small rotations
+    dict(type='GaussianLSSImageAug', final_size=image_size, resize_lim=(0.30, 0.33),
+         bot_pct_lim=(0.0, 0.05), rot_lim=(-5.4, 5.4)),
+    dict(type='GaussianLSSBEVAug', rot_range=(-0.3927, 0.3927), scale_ratio_range=(0.95, 1.05),
+         flip_x_prob=0.5, flip_y_prob=0.5),
+    dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
+    dict(type='PackGaussianLSSInputs', keys=['img']),
+]
+test_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    dict(type='LoadGaussianLSSAnnotations3D'),
+    dict(type='GaussianLSSImageAug', final_size=image_size, test_mode=True),
+    dict(type='GaussianLSSBEVAug', test_mode=True),
+    dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
+    dict(type='PackGaussianLSSInputs', keys=['img']),
+]
+
+metainfo = dict(classes=['car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle',
+                         'motorcycle', 'pedestrian', 'traffic_cone', 'barrier'])
+train_dataloader = dict(
+    batch_size=4,  # x 2 GPUs = the paper's batch 8
+    num_workers=4,
+    persistent_workers=True,
+    sampler=dict(type='DefaultSampler', shuffle=True),
+    dataset=dict(
+        type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_train.pkl',
+        pipeline=train_pipeline, metainfo=metainfo, test_mode=False, keep_empty_boxes=True,
+        box_type_3d='LiDAR', backend_args=backend_args))
+val_dataloader = dict(
+    batch_size=4,
+    num_workers=4,
+    persistent_workers=True,
+    drop_last=False,
+    sampler=dict(type='DefaultSampler', shuffle=False),
+    dataset=dict(
+        type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_val.pkl',
+        pipeline=test_pipeline, metainfo=metainfo, test_mode=True, keep_empty_boxes=True,
+        box_type_3d='LiDAR', backend_args=backend_args))
+test_dataloader = val_dataloader
+
+val_evaluator = dict(type='BEVIoUMetric', classes=['vehicle'], min_visibility=0)
+test_evaluator = val_evaluator

@@ -1,0 +1,32 @@
+# Runtime of the GaussianLSS configs (mmengine Runner): hooks, logging, environment.
+default_scope = 'mmdet3d'
+# The plugin package registers everything; the subpackages are listed too so that the configs
+# work whichever subpackages the package __init__ imports.
+custom_imports = dict(
+    imports=['projects.GaussianLSS.gaussianlss'] + [
+        f'projects.GaussianLSS.gaussianlss.{m}' for m in (
+            'datasets', 'necks', 'backbones', 'view_transforms', 'bev_decoders', 'heads',
+            'losses', 'segmentors', 'evaluation')],
+    allow_failed_imports=False)
+
+default_hooks = dict(
+    timer=dict(type='IterTimerHook'),
+    logger=dict(type='LoggerHook', interval=50),
+    param_scheduler=dict(type='ParamSchedulerHook'),
+    checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
+    sampler_seed=dict(type='DistSamplerSeedHook'),
+    visualization=dict(type='Det3DVisualizationHook'))
+
+env_cfg = dict(
+    cudnn_benchmark=False,
+    mp_cfg=dict(mp_start_method='fork', opencv_num_threads=0),
+    dist_cfg=dict(backend='nccl'))
+
+log_processor = dict(type='LogProcessor', window_size=50, by_epoch=True)
+log_level = 'INFO'
+load_from = None
+resume = False
+randomness = dict(seed=0)
+
+vis_backends = [dict(type='LocalVisBackend')]
+visualizer = dict(type='Det3DLocalVisualizer', vis_backends=vis_backends, name='visualizer')

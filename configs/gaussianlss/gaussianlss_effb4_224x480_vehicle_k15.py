@@ -1,0 +1,3 @@
+# k sweep (error tolerance: each Gaussian spans mu +- k sigma): k = 1.5.
+_base_ = './gaussianlss_effb4_224x480_vehicle.py'
+model = dict(view_transform=dict(error_tolerance=1.5))

@@ -1,0 +1,9 @@
+# GaussianLSS with mmdet's ResNet-50 (strides 8/16: stages 2 and 3, 512 / 1024 channels).
+# ImageNet weights: model.img_backbone.init_cfg.checkpoint=PATH (torchvision resnet50).
+_base_ = './gaussianlss_effb4_224x480_vehicle.py'
+model = dict(
+    img_backbone=dict(
+        _delete_=True, type='mmdet.ResNet', depth=50, num_stages=3, out_indices=(1, 2),
+        frozen_stages=-1, norm_cfg=dict(type='BN', requires_grad=True), norm_eval=False,
+        style='pytorch', init_cfg=None),
+    img_neck=dict(in_channels=[512, 1024]))

@@ -1,0 +1,66 @@
+# CPU-sized GaussianLSS on the synthetic nuScenes (tools/create_synthetic_nuscenes.py): what
+# `tools/quickstart.py` trains. Small everything: a RegNetX-200MF backbone (timm
+# 'regnetx_002', random init), 96x256 images, 32 feature channels, BEV +-32 m at 0.5 m
+# (128 x 128), one bottleneck per U-Net level. Vehicle segmentation, centerness and offset.
+_base_ = [
+    '../_base_/datasets/nuscenes_bev_vehicle.py', '../_base_/models/gaussianlss_effb4.py',
+    '../_base_/schedules/adamw_cosine_50e.py', '../_base_/default_runtime.py'
+]
+data_root = 'data/nuscenes_synthetic/'
+camera_order = {{_base_.camera_order}}
+image_size = (96, 256)
+bev_range = (-32.0, -32.0, 32.0, 32.0)
+bev_resolution = 0.5
+channels = 32
+
+train_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    dict(type='LoadGaussianLSSAnnotations3D'),
+    # fit the width, keep the bottom 96 rows (the sky carries nothing)
+    dict(type='GaussianLSSImageAug', final_size=image_size, bot_pct_lim=(0.0, 0.05),
+         rot_lim=(-3.0, 3.0)),
+    dict(type='GaussianLSSBEVAug', rot_range=(-0.3927, 0.3927), flip_x_prob=0.5,
+         flip_y_prob=0.5),
+    dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
+    dict(type='PackGaussianLSSInputs', keys=['img']),
+]
+test_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    dict(type='LoadGaussianLSSAnnotations3D'),
+    dict(type='GaussianLSSImageAug', final_size=image_size, test_mode=True),
+    dict(type='GaussianLSSBEVAug', test_mode=True),
+    dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
+    dict(type='PackGaussianLSSInputs', keys=['img']),
+]
+train_dataloader = dict(
+    batch_size=4, num_workers=1, persistent_workers=True,
+    dataset=dict(data_root=data_root, pipeline=train_pipeline))
+val_dataloader = dict(
+    batch_size=4, num_workers=1, persistent_workers=True,
+    dataset=dict(data_root=data_root, pipeline=test_pipeline))
+test_dataloader = val_dataloader
+
+model = dict(
+    img_backbone=dict(model_name='regnetx_002', out_indices=(2, 3)),
+    img_neck=dict(in_channels=[56, 152], out_channels=channels),
+    view_transform=dict(
+        in_channels=channels, out_channels=channels, image_size=image_size,
+        depth_range=(1.0, 45.0), num_depth_bins=32, mid_channels=channels, num_res_blocks=1,
+        bev_range=bev_range, bev_scales=(32, 64, 128)),
+    bev_decoder=dict(in_channels=channels, channels=(channels, channels, 2 * channels),
+                     out_channels=channels, num_blocks=1, stem_kernel=5),
+    bev_head=dict(in_channels=channels))
+
+max_epochs = 8
+lr = 2e-3
+optim_wrapper = dict(optimizer=dict(lr=lr, weight_decay=1e-4))
+param_scheduler = [
+    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=20),
+    dict(type='CosineAnnealingLR', T_max=max_epochs, eta_min=lr * 1e-2, by_epoch=True,
+         begin=0, end=max_epochs, convert_to_iter_based=True),
+]
+train_cfg = dict(max_epochs=max_epochs, val_interval=max_epochs)
+default_hooks = dict(logger=dict(interval=5),
+                     checkpoint=dict(interval=max_epochs, max_keep_ckpts=1))
+log_processor = dict(window_size=5)
+env_cfg = dict(dist_cfg=dict(backend='gloo'))
