@@ -203,7 +203,7 @@ def test_shapes_and_gradients_reach_every_branch():
         first = branch[0].conv.weight.grad
         assert last is not None and last.abs().sum() > 0, name
         assert first is not None and first.abs().sum() > 0, name
-    assert m.fusion.conv.weight.grad.abs().sum() > 0
+    assert m.fusion.weight.grad.abs().sum() > 0 and m.fusion.bias.grad.abs().sum() > 0
     assert x.grad.abs().sum() > 0
 
 
@@ -239,7 +239,7 @@ def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
     metas = make_metas(1, 2, img_aug='random')
     x = torch.randn(1, 2, 4, 4, 8)
     single = GaussianLSSTransform(4, 3, bev_scales=(40, ), **SMALL).eval()
-    assert single.fusion.conv is None
+    assert single.fusion.weight is None
     out = single(x, metas=metas)
     rays = single.parse_inputs(x, None, None, None, None, None, metas)[1]
     feats, logits, opac = single.predict(x)
@@ -264,6 +264,28 @@ def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
         maps.append(torch.nn.functional.interpolate(r, size=(40, 40), mode='bilinear',
                                                     align_corners=False))
     torch.testing.assert_close(out_m, torch.stack(maps).mean(0), rtol=1e-5, atol=1e-6)
+
+
+def test_fusion_equals_a_1x1_conv_on_the_concatenated_upsampled_maps():
+    from projects.GaussianLSS.gaussianlss.view_transforms.common import MultiScaleFusion
+    sizes = ((10, 10), (20, 20), (40, 40))
+    fusion = MultiScaleFusion(5, sizes, 'conv').double()
+    torch.nn.init.normal_(fusion.weight)
+    torch.nn.init.normal_(fusion.bias)
+    maps = [torch.randn(2, 5, s, s, dtype=torch.float64) for s in (10, 20, 40)]
+    up = [torch.nn.functional.interpolate(m, size=(40, 40), mode='bilinear',
+                                          align_corners=False) for m in maps]
+    weight = torch.cat(list(fusion.weight), dim=1)[..., None, None]  # (5, 15, 1, 1)
+    ref = torch.nn.functional.conv2d(torch.cat(up, 1), weight, fusion.bias)
+    torch.testing.assert_close(fusion(maps), ref)
+    mean = MultiScaleFusion(5, sizes, 'mean').double()
+    assert not list(mean.parameters())
+    torch.testing.assert_close(mean(maps), torch.stack(up).mean(0))
+    # non-square grids and non-integer factors upsample like F.interpolate too
+    odd = MultiScaleFusion(2, ((7, 13), (30, 50)), 'mean')
+    small = torch.randn(1, 2, 7, 13)
+    torch.testing.assert_close(odd.upsample(small, 0), torch.nn.functional.interpolate(
+        small, size=(30, 50), mode='bilinear', align_corners=False))
 
 
 def test_metas_tensors_positional_and_flat_calls_agree():

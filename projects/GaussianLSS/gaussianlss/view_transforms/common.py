@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from .camera_geometry import CameraRays, camera_rays, lidar2img_from_intrinsics
 from .camera_geometry import resolve_feature_stride
 
-__all__ = ['ViewTransformBase', 'Bottleneck', 'make_branch', 'MultiScaleFusion',
+__all__ = ['ViewTransformBase', 'Bottleneck', 'make_branch', 'MultiScaleFusion', 'bilinear_matrix',
            'depth_bin_centers', 'parse_bev_scales']
 
 
@@ -107,52 +107,105 @@ def make_branch(in_channels: int, out_channels: int, mid_channels: int | None,
     return nn.Sequential(*layers)
 
 
+def bilinear_matrix(n_out: int, n_in: int) -> Tensor:
+    """The (n_out, n_in) matrix of 1D linear interpolation with ``align_corners=False``.
+
+    Output sample ``i`` reads the input at ``max(0, (i + 0.5) n_in / n_out - 0.5)`` (clamped at
+    the last sample), as ``F.interpolate(mode='bilinear', align_corners=False)`` does, so
+    ``A_h @ X @ A_w^T`` equals that interpolation of a map ``X``.
+    """
+    dst = torch.arange(n_out, dtype=torch.float64)
+    src = ((dst + 0.5) * (n_in / n_out) - 0.5).clamp(min=0.0)
+    i0 = src.floor().long().clamp(max=n_in - 1)
+    i1 = (i0 + 1).clamp(max=n_in - 1)
+    w1 = src - i0
+    m = torch.zeros(n_out, n_in, dtype=torch.float64)
+    m.index_put_((dst.long(), i0), 1.0 - w1, accumulate=True)
+    m.index_put_((dst.long(), i1), w1, accumulate=True)
+    return m.float()
+
+
 class MultiScaleFusion(nn.Module):
-    """Fuse BEV maps rendered at several resolutions into the finest grid.
+    r"""Fuse BEV maps rendered at several resolutions into the finest grid.
 
-    Each map is upsampled to the finest ``(H, W)`` (bilinear, ``align_corners=False``, which
-    maps pixel centres onto pixel centres of grids that cover the same metric range), then
+    Each map ``m_s`` is brought to the finest ``(H, W)`` by bilinear upsampling ``U_s``
+    (``align_corners=False``: pixel centres map onto pixel centres of grids that cover the same
+    metric range), then
 
-    * ``'conv'``: concatenated and mixed by a learned 1x1 conv ``S*C -> C`` with bias,
-      initialised to the mean of the scales (so training starts from the average and learns a
-      per-channel weighting across scales and channels);
-    * ``'mean'``: averaged (no parameters).
+    * ``'conv'``: ``out = sum_s U_s(W_s m_s) + b`` with a per-scale channel mixing ``W_s``
+      (C x C) and one bias. This is exactly a 1x1 conv ``S*C -> C`` on the concatenated
+      upsampled maps (the 1x1 conv acts on channels, the upsampling on space; both are linear,
+      so they commute), but each ``W_s`` runs at its own scale's resolution. Initialised to the
+      mean of the scales (``W_s = I / S``, ``b = 0``), so training starts from the average and
+      learns how to weight the scales per channel.
+    * ``'mean'``: ``out = mean_s U_s(m_s)`` (no parameters).
 
-    With one scale the map is returned unchanged (the official code's single 200 x 200 render).
+    ``U_s`` is computed as two small matmuls with :func:`bilinear_matrix` (the same numbers as
+    ``F.interpolate``, 2-3x faster on CPU). With one scale the map is returned unchanged (the
+    official code's single 200 x 200 render).
+
+    Args:
+        channels: C. sizes: the ``(H_s, W_s)`` of the scales. mode: ``'conv'`` or ``'mean'``.
     """
 
-    def __init__(self, channels: int, num_scales: int, mode: str = 'conv') -> None:
+    def __init__(self, channels: int, sizes: Sequence[tuple[int, int]],
+                 mode: str = 'conv') -> None:
         super().__init__()
         if mode not in ('conv', 'mean'):
             raise ValueError(f"multi_scale_fusion must be 'conv' or 'mean', got {mode!r}")
         self.mode = mode
-        self.num_scales = num_scales
+        self.sizes = tuple((int(h), int(w)) for h, w in sizes)
+        self.num_scales = len(self.sizes)
         self.channels = channels
-        self.conv = (nn.Conv2d(channels * num_scales, channels, 1)
-                     if mode == 'conv' and num_scales > 1 else None)
+        self.out_size = max(self.sizes, key=lambda hw: hw[0] * hw[1])
+        h, w = self.out_size
+        for s, (hs, ws) in enumerate(self.sizes):
+            self.register_buffer(f'_up_h{s}', bilinear_matrix(h, hs), persistent=False)
+            self.register_buffer(f'_up_w{s}', bilinear_matrix(w, ws), persistent=False)
+        if mode == 'conv' and self.num_scales > 1:
+            self.weight = nn.Parameter(torch.empty(self.num_scales, channels, channels))
+            self.bias = nn.Parameter(torch.empty(channels))
+        else:
+            self.weight = None
+            self.bias = None
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        if self.conv is None:
+        if self.weight is None:
             return
         with torch.no_grad():
-            self.conv.weight.zero_()
-            eye = torch.eye(self.channels) / self.num_scales
-            for s in range(self.num_scales):
-                self.conv.weight[:, s * self.channels:(s + 1) * self.channels, 0, 0] = eye
-            self.conv.bias.zero_()
+            self.weight.copy_(torch.eye(self.channels).expand_as(self.weight) / self.num_scales)
+            self.bias.zero_()
 
-    def forward(self, maps: Sequence[Tensor], size: tuple[int, int]) -> Tensor:
-        """Args: maps: S tensors (B, C, H_s, W_s); size: the finest (H, W).
+    def upsample(self, x: Tensor, s: int) -> Tensor:
+        """Bilinear upsampling of scale ``s``'s map (B, C, H_s, W_s) to the finest grid."""
+        if tuple(x.shape[-2:]) == self.out_size:
+            return x
+        if tuple(x.shape[-2:]) != self.sizes[s]:
+            raise ValueError(f'scale {s} map has size {tuple(x.shape[-2:])}, expected '
+                             f'{self.sizes[s]}')
+        up_h = getattr(self, f'_up_h{s}').to(x.dtype)
+        up_w = getattr(self, f'_up_w{s}').to(x.dtype)
+        return up_h @ (x @ up_w.transpose(0, 1))
 
-        Returns: Tensor[B, C, H, W]."""
-        if len(maps) == 1:
+    def forward(self, maps: Sequence[Tensor]) -> Tensor:
+        """Args: maps: one (B, C, H_s, W_s) tensor per scale, in the order of ``sizes``.
+
+        Returns: Tensor[B, C, H, W] on the finest grid."""
+        if len(maps) != self.num_scales:
+            raise ValueError(f'MultiScaleFusion was built for {self.num_scales} scales, got '
+                             f'{len(maps)} maps')
+        if self.num_scales == 1:
             return maps[0]
-        up = [m if tuple(m.shape[-2:]) == tuple(size) else
-              F.interpolate(m, size=size, mode='bilinear', align_corners=False) for m in maps]
-        if self.conv is None:
-            return torch.stack(up, 0).mean(0)
-        return self.conv(torch.cat(up, dim=1))
+        out = None
+        for s, m in enumerate(maps):
+            if self.weight is not None:
+                m = torch.einsum('oc,bchw->bohw', self.weight[s].to(m.dtype), m)
+            y = self.upsample(m, s)
+            out = y if out is None else out + y
+        if self.weight is None:
+            return out / self.num_scales
+        return out + self.bias.to(out.dtype).view(1, -1, 1, 1)
 
 
 def _to_float64(value: Any, name: str, device: torch.device) -> Tensor:
@@ -234,7 +287,7 @@ class ViewTransformBase(BaseModule):
         self.bev_sizes = parse_bev_scales(bev_scales)
         self.output_size = max(self.bev_sizes, key=lambda hw: hw[0] * hw[1])
         self.norm_cfg = dict(type='BN') if norm_cfg is None else norm_cfg
-        self.fusion = MultiScaleFusion(out_channels, len(self.bev_sizes), multi_scale_fusion)
+        self.fusion = MultiScaleFusion(out_channels, self.bev_sizes, multi_scale_fusion)
         self.last_aux: dict = {}
 
     def init_weights(self) -> None:

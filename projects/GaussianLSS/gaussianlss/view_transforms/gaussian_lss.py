@@ -277,7 +277,7 @@ class GaussianLSSTransform(ViewTransformBase):
                 covs.reshape(-1, 3).index_select(0, idx).contiguous(),
                 feats.contiguous(), opac_k.contiguous(), batch_ids, b, size[0], size[1],
                 self.blend))
-        out = self.fusion(maps, self.output_size)
+        out = self.fusion(maps)
 
         total = keep.numel()
         retained = int(idx.numel())

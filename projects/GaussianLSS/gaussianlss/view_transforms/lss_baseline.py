@@ -144,7 +144,7 @@ class LSSBaselineTransform(ViewTransformBase):
             maps.append(out.view(b, size[0], size[1], c).permute(0, 3, 1, 2).contiguous())
             if size == self.output_size:
                 kept_finest = int(sel.numel())
-        out = self.fusion(maps, self.output_size)
+        out = self.fusion(maps)
         mean = (probs * self.depth_bins.to(dtype).view(1, 1, -1, 1, 1)).sum(2)
         self.last_aux = dict(depth=probs.detach(), depth_mean=mean.detach(),
                              num_points=int(pts.shape[:-1].numel()),
