@@ -274,11 +274,11 @@ class ViewTransformBase(BaseModule):
         if feature_stride is not None:
             resolve_feature_stride((1, 1), None, feature_stride)  # validates
         self.feature_stride = feature_stride
-        self.depth_range = (float(depth_range[0]), float(depth_range[1])) \
-            if len(depth_range) == 2 else tuple(depth_range)
-        self.num_depth_bins = num_depth_bins
+        # bin centres, metres (validates depth_range and num_depth_bins)
         self.register_buffer('depth_bins', depth_bin_centers(depth_range, num_depth_bins),
                              persistent=False)
+        self.depth_range = (float(depth_range[0]), float(depth_range[1]))
+        self.num_depth_bins = num_depth_bins
         if len(bev_range) != 4 or not (bev_range[2] > bev_range[0]
                                        and bev_range[3] > bev_range[1]):
             raise ValueError(f'bev_range must be (x_min, y_min, x_max, y_max) with max > min, '
@@ -390,8 +390,8 @@ class ViewTransformBase(BaseModule):
             k = []
             for i, m in enumerate(meta_list):
                 ki = _to_float64(m['cam2img'], f"metas[{i}]['cam2img']", dev)
-                if ki.dim() != 3 or ki.shape[0] != n or tuple(ki.shape[1:]) not in ((3, 3),
-                                                                                   (4, 4)):
+                square = tuple(ki.shape[1:]) in ((3, 3), (4, 4))
+                if ki.dim() != 3 or ki.shape[0] != n or not square:
                     raise ValueError(f"metas[{i}]['cam2img'] must be ({n}, 3|4, 3|4), got "
                                      f'{tuple(ki.shape)}')
                 k4 = torch.eye(4, dtype=torch.float64, device=dev).repeat(n, 1, 1)
