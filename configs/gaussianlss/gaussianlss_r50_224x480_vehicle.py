@@ -3,7 +3,8 @@
 _base_ = './gaussianlss_effb4_224x480_vehicle.py'
 model = dict(
     img_backbone=dict(
-        _delete_=True, type='mmdet.ResNet', depth=50, num_stages=3, out_indices=(1, 2),
+        _delete_=True, type='mmdet.ResNet', depth=50, num_stages=3, strides=(1, 2, 2),
+        dilations=(1, 1, 1), out_indices=(1, 2),
         frozen_stages=-1, norm_cfg=dict(type='BN', requires_grad=True), norm_eval=False,
         style='pytorch', init_cfg=None),
     img_neck=dict(in_channels=[512, 1024]))

@@ -1,7 +1,7 @@
 # CPU-sized GaussianLSS on the synthetic nuScenes (tools/create_synthetic_nuscenes.py): what
 # `tools/quickstart.py` trains. Small everything: a RegNetX-200MF backbone (timm
-# 'regnetx_002', random init), 96x256 images, 32 feature channels, BEV +-32 m at 0.5 m
-# (128 x 128), one bottleneck per U-Net level. Vehicle segmentation, centerness and offset.
+# 'regnetx_002', random init), 96x256 images, 32 feature channels, BEV +-24 m at 0.5 m
+# (96 x 96), one bottleneck per U-Net level, 16-channel head towers. Vehicle segmentation, centerness and offset.
 _base_ = [
     '../_base_/datasets/nuscenes_bev_vehicle.py', '../_base_/models/gaussianlss_effb4.py',
     '../_base_/schedules/adamw_cosine_50e.py', '../_base_/default_runtime.py'
@@ -9,7 +9,7 @@ _base_ = [
 data_root = 'data/nuscenes_synthetic/'
 camera_order = {{_base_.camera_order}}
 image_size = (96, 256)
-bev_range = (-32.0, -32.0, 32.0, 32.0)
+bev_range = (-24.0, -24.0, 24.0, 24.0)
 bev_resolution = 0.5
 channels = 32
 
@@ -45,13 +45,13 @@ model = dict(
     img_neck=dict(in_channels=[56, 152], out_channels=channels),
     view_transform=dict(
         in_channels=channels, out_channels=channels, image_size=image_size,
-        depth_range=(1.0, 45.0), num_depth_bins=32, mid_channels=channels, num_res_blocks=1,
-        bev_range=bev_range, bev_scales=(32, 64, 128)),
+        depth_range=(1.0, 35.0), num_depth_bins=32, mid_channels=channels, num_res_blocks=1,
+        bev_range=bev_range, bev_scales=(24, 48, 96)),
     bev_decoder=dict(in_channels=channels, channels=(channels, channels, 2 * channels),
                      out_channels=channels, num_blocks=1, stem_kernel=5),
-    bev_head=dict(in_channels=channels))
+    bev_head=dict(in_channels=channels, head_channels=16))
 
-max_epochs = 8
+max_epochs = 4
 lr = 2e-3
 optim_wrapper = dict(optimizer=dict(lr=lr, weight_decay=1e-4))
 param_scheduler = [

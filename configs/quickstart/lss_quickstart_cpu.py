@@ -6,5 +6,5 @@ bev_range = {{_base_.bev_range}}
 channels = {{_base_.channels}}
 model = dict(view_transform=dict(
     _delete_=True, type='LSSBaselineTransform', in_channels=channels, out_channels=channels,
-    image_size=image_size, depth_range=(1.0, 45.0), num_depth_bins=32, mid_channels=channels,
-    num_res_blocks=1, bev_range=bev_range, bev_scales=(128, )))
+    image_size=image_size, depth_range=(1.0, 35.0), num_depth_bins=32, mid_channels=channels,
+    num_res_blocks=1, bev_range=bev_range, bev_scales=(96, )))

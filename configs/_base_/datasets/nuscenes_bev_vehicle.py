@@ -39,6 +39,7 @@ train_dataloader = dict(
     dataset=dict(
         type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_train.pkl',
         pipeline=train_pipeline, metainfo=metainfo, test_mode=False, keep_empty_boxes=True,
+        filter_empty_gt=False,  # samples without boxes are valid BEV segmentation samples
         box_type_3d='LiDAR', backend_args=backend_args))
 val_dataloader = dict(
     batch_size=4,

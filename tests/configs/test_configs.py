@@ -1,0 +1,129 @@
+"""Every config loads and its model builds; the CPU quickstart model runs a tiny forward."""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mmengine.config import Config
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = sorted(p for p in (REPO / 'configs').rglob('*.py') if '_base_' not in p.parts)
+QUICKSTART = REPO / 'configs' / 'quickstart' / 'gaussianlss_quickstart_cpu.py'
+_BACKBONES: dict[str, object] = {}
+
+
+def test_configs_found():
+    names = {p.name for p in CONFIGS}
+    for expected in ('gaussianlss_effb4_224x480_vehicle.py', 'gaussianlss_effb4_448x800_vehicle_vis.py',
+                     'gaussianlss_effb4_224x480_pedestrian.py', 'gaussianlss_effb4_224x480_map.py',
+                     'lss_effb4_224x480_vehicle.py', 'gaussianlss_quickstart_cpu.py'):
+        assert expected in names
+
+
+@pytest.mark.parametrize('path', CONFIGS, ids=lambda p: p.stem)
+def test_config_loads_and_builds(path):
+    from mmdet3d.registry import METRICS, MODELS
+
+    cfg = Config.fromfile(str(path))
+    assert cfg.default_scope == 'mmdet3d'
+    assert 'projects.GaussianLSS.gaussianlss' in cfg.custom_imports.imports
+    m = cfg.model
+    # the backbone is the slow part: build each distinct one once, the rest every time
+    key = repr(m.img_backbone)
+    if key not in _BACKBONES:
+        _BACKBONES[key] = MODELS.build(copy.deepcopy(m.img_backbone))
+    backbone = _BACKBONES[key]
+    x = torch.zeros(1, 3, 64, 64)
+    feats = backbone(x)
+    neck = MODELS.build(m.img_neck)
+    assert [f.shape[1] for f in feats[:len(m.img_neck.in_channels)]] == list(
+        m.img_neck.in_channels)
+    assert [64 // f.shape[-1] for f in feats[:2]] == [8, 16]  # strides 8 and 16
+    vt = MODELS.build(m.view_transform)
+    assert vt.in_channels == m.img_neck.out_channels
+    dec = MODELS.build(m.bev_decoder)
+    head = MODELS.build(m.bev_head)
+    assert dec.in_channels == vt.out_channels
+    assert neck is not None and head is not None
+    # image size of the model and the pipelines agree
+    final = [t.final_size for t in cfg.train_dataloader.dataset.pipeline
+             if t.type == 'GaussianLSSImageAug']
+    assert tuple(final[0]) == tuple(m.view_transform.image_size)
+    grid = [t for t in cfg.val_dataloader.dataset.pipeline if t.type == 'GaussianLSSBEVTargets']
+    assert tuple(grid[0].bev_range) == tuple(m.view_transform.bev_range)
+    METRICS.build(cfg.val_evaluator)
+
+
+def _camera_metas(n: int, image_size: tuple[int, int]) -> dict:
+    """Six cameras 1.5 m up, yaw 60 degrees apart, 800x450-like intrinsics scaled to the input."""
+    h, w = image_size
+    k = np.array([[0.5 * w, 0, w / 2, 0], [0, 0.5 * w, h / 2, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    l2c = []
+    for i in range(n):
+        yaw = i * np.pi / 3
+        fwd = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+        right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+        r = np.stack([right, [0, 0, -1.0], fwd])
+        e = np.eye(4)
+        e[:3, :3] = r
+        e[:3, 3] = -r @ np.array([0, 0, 1.5])
+        l2c.append(e)
+    l2c = np.stack(l2c)
+    cam2img = np.tile(k, (n, 1, 1))
+    return dict(cam2img=cam2img, lidar2cam=l2c, lidar2img=cam2img @ l2c,
+                cam2lidar=np.linalg.inv(l2c), img_aug_matrix=np.tile(np.eye(4), (n, 1, 1)),
+                lidar_aug_matrix=np.eye(4), img_shape=image_size, pad_shape=image_size,
+                bev_target_groups=['vehicle', 'pedestrian'])
+
+
+def test_quickstart_model_forward_loss_predict():
+    from mmdet3d.registry import MODELS
+    from mmdet3d.structures import Det3DDataSample
+    from mmengine.structures import PixelData
+
+    cfg = Config.fromfile(str(QUICKSTART))
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    n, (h, w) = 6, cfg.image_size
+    hb = int(round((cfg.bev_range[3] - cfg.bev_range[1]) / cfg.bev_resolution))
+    sample = Det3DDataSample()
+    sample.set_metainfo(_camera_metas(n, (h, w)))
+    seg = torch.zeros(2, hb, hb)
+    seg[0, 40:44, 50:52] = 1
+    sample.gt_bev = PixelData(seg=seg, center=seg.clone(), offset=torch.zeros(4, hb, hb),
+                              visibility=(seg * 3).long())
+    data = dict(inputs=dict(img=[torch.randint(0, 255, (n, 3, h, w), dtype=torch.uint8)]),
+                data_samples=[sample])
+    model.train()
+    batch = model.data_preprocessor(data, True)
+    losses = model(**batch, mode='loss')
+    assert {'loss_vehicle_seg', 'loss_vehicle_center', 'loss_vehicle_offset'} <= set(losses)
+    total = sum(v for k, v in losses.items() if 'loss' in k)
+    assert torch.isfinite(total)
+    total.backward()
+    assert model.img_backbone.model.stem.conv.weight.grad is not None
+    model.eval()
+    with torch.no_grad():
+        out = model(**model.data_preprocessor(data, False), mode='predict')
+    pred = out[0].pred_bev
+    assert pred.seg.shape == (1, hb, hb) and pred.groups == ['vehicle']
+    assert float(pred.seg.min()) >= 0 and float(pred.seg.max()) <= 1
+    assert model.view_transform.last_aux['opacity'].shape[:2] == (1, n)
+
+
+def test_lss_configs_differ_only_in_the_view_transform():
+    pairs = [('quickstart/gaussianlss_quickstart_cpu.py', 'quickstart/lss_quickstart_cpu.py'),
+             ('gaussianlss/gaussianlss_effb4_224x480_vehicle.py',
+              'gaussianlss/lss_effb4_224x480_vehicle.py')]
+    for a, b in pairs:
+        ca = Config.fromfile(str(REPO / 'configs' / a))
+        cb = Config.fromfile(str(REPO / 'configs' / b))
+        assert cb.model.view_transform.type == 'LSSBaselineTransform'
+        for key in ca.model:
+            if key != 'view_transform':
+                assert ca.model[key] == cb.model[key], key
+        assert ca.train_dataloader == cb.train_dataloader
+        assert ca.optim_wrapper == cb.optim_wrapper
