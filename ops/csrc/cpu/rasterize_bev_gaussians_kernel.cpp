@@ -18,6 +18,7 @@
 #include <torch/library.h>
 
 #include <cstring>
+#include <memory>
 #include <type_traits>
 #include <string>
 
@@ -51,12 +52,51 @@ GLSS_AVX512 GLSS_INLINE __m512i lane_offsets(int64_t C) {
       _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
       _mm512_set1_epi32(static_cast<int32_t>(C)));
 }
-// out[ch * HW + ly * W + lx] = acc[(ly * 16 + lx) * C + ch]
+// In-register transpose of a 16 x 16 float block (r[i][j] -> r[j][i]).
+GLSS_AVX512 GLSS_INLINE void transpose16(__m512 r[16]) {
+  __m512 t[16];
+  for (int i = 0; i < 8; ++i) {
+    t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+  }
+  // r[4i + j], 128-bit lane l, now holds rows 4i..4i+3 of column 4l + j.
+  for (int i = 0; i < 4; ++i) {
+    const __m512d a0 = _mm512_castps_pd(t[4 * i]), a1 = _mm512_castps_pd(t[4 * i + 1]);
+    const __m512d a2 = _mm512_castps_pd(t[4 * i + 2]), a3 = _mm512_castps_pd(t[4 * i + 3]);
+    r[4 * i] = _mm512_castpd_ps(_mm512_unpacklo_pd(a0, a2));
+    r[4 * i + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a0, a2));
+    r[4 * i + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(a1, a3));
+    r[4 * i + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(a1, a3));
+  }
+  for (int j = 0; j < 4; ++j) {
+    const __m512 u0 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0x44);
+    const __m512 u1 = _mm512_shuffle_f32x4(r[j], r[4 + j], 0xEE);
+    const __m512 u2 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0x44);
+    const __m512 u3 = _mm512_shuffle_f32x4(r[8 + j], r[12 + j], 0xEE);
+    t[j] = _mm512_shuffle_f32x4(u0, u2, 0x88);       // column j
+    t[4 + j] = _mm512_shuffle_f32x4(u0, u2, 0xDD);   // column 4 + j
+    t[8 + j] = _mm512_shuffle_f32x4(u1, u3, 0x88);   // column 8 + j
+    t[12 + j] = _mm512_shuffle_f32x4(u1, u3, 0xDD);  // column 12 + j
+  }
+  for (int i = 0; i < 16; ++i) r[i] = t[i];
+}
+// out[ch * HW + ly * W + lx] = acc[(ly * 16 + lx) * C + ch]: 16 x 16 blocks transposed in
+// registers; channels beyond the last multiple of 16 by a 16-lane gather.
 GLSS_AVX512 void store_tile_avx512(const float* acc, int64_t C, float* out,
                                                int64_t W, int64_t HW, int64_t th) {
   static_assert(kTile == 16, "the AVX-512 transposes assume 16-pixel tile rows");
+  const int64_t C16 = C / 16 * 16;
+  for (int64_t ly = 0; ly < th; ++ly) {
+    const float* src = acc + ly * kTile * C;
+    for (int64_t cb = 0; cb < C16; cb += 16) {
+      __m512 r[16];
+      for (int px = 0; px < 16; ++px) r[px] = _mm512_loadu_ps(src + px * C + cb);
+      transpose16(r);
+      for (int c = 0; c < 16; ++c) _mm512_storeu_ps(out + (cb + c) * HW + ly * W, r[c]);
+    }
+  }
   const __m512i idx = lane_offsets(C);
-  for (int64_t ch = 0; ch < C; ++ch)
+  for (int64_t ch = C16; ch < C; ++ch)
     for (int64_t ly = 0; ly < th; ++ly)
       _mm512_storeu_ps(out + ch * HW + ly * W,
                        _mm512_i32gather_ps(idx, acc + ly * kTile * C + ch, 4));
@@ -64,8 +104,18 @@ GLSS_AVX512 void store_tile_avx512(const float* acc, int64_t C, float* out,
 // G[(ly * 16 + lx) * C + ch] = src[ch * s1 + ly * s2 + lx]   (unit stride along x)
 GLSS_AVX512 void load_tile_avx512(const float* src, int64_t s1, int64_t s2,
                                               int64_t C, float* G, int64_t th) {
+  const int64_t C16 = C / 16 * 16;
+  for (int64_t ly = 0; ly < th; ++ly) {
+    float* dst = G + ly * kTile * C;
+    for (int64_t cb = 0; cb < C16; cb += 16) {
+      __m512 r[16];
+      for (int c = 0; c < 16; ++c) r[c] = _mm512_loadu_ps(src + (cb + c) * s1 + ly * s2);
+      transpose16(r);
+      for (int px = 0; px < 16; ++px) _mm512_storeu_ps(dst + px * C + cb, r[px]);
+    }
+  }
   const __m512i idx = lane_offsets(C);
-  for (int64_t ch = 0; ch < C; ++ch)
+  for (int64_t ch = C16; ch < C; ++ch)
     for (int64_t ly = 0; ly < th; ++ly)
       _mm512_i32scatter_ps(G + ly * kTile * C + ch, idx,
                            _mm512_loadu_ps(src + ch * s1 + ly * s2), 4);
@@ -150,7 +200,8 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
   scalar_t* __restrict T = sc.T.data();
   uint8_t* __restrict done = sc.done.data();
   int32_t* __restrict last = sc.last.data();
-  std::fill(acc, acc + P * C, scalar_t(0));
+  // acc is not cleared: a pixel's first contribution stores w f (= 0 + w f), and pixels
+  // that got none are zeroed before the write-out (saves a 128 KiB memset per tile).
   std::fill(T, T + P, scalar_t(1));
   std::fill(done, done + P, uint8_t(0));
   std::fill(last, last + P, int32_t(0));
@@ -195,12 +246,21 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
         } else {
           w = alpha;
         }
-        axpy(acc + p * C, f, w, C);
+        if (last[p] == 0) {
+          scalar_t* __restrict y = acc + p * C;
+          for (int64_t ch = 0; ch < C; ++ch) y[ch] = w * f[ch];
+        } else {
+          axpy(acc + p * C, f, w, C);
+        }
         last[p] = pos1;
       }
     }
   }
 
+  for (int64_t ly = 0; ly < g.th; ++ly)
+    for (int64_t lx = 0; lx < g.tw; ++lx)
+      if (last[ly * kTile + lx] == 0)
+        std::fill(acc + (ly * kTile + lx) * C, acc + (ly * kTile + lx + 1) * C, scalar_t(0));
   // Transposed write-out of the tile (every pixel of the tile is written, zeros included).
   const int64_t HW = H * W;
   bool stored = false;
@@ -614,8 +674,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
     prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
                       splats, bn);
     const int64_t E = static_cast<int64_t>(bn.entry_gauss.size());
-    std::vector<scalar_t> part_f(E * C);
-    std::vector<double> part_s(E * kScalarGrads);
+    // Left uninitialised: only touched entries are written and read (no E x C memset, and
+    // pages of never-touched entries are never faulted in).
+    std::unique_ptr<scalar_t[]> part_f(new scalar_t[std::max<int64_t>(E * C, 1)]);
+    std::unique_ptr<double[]> part_s(new double[std::max<int64_t>(E * kScalarGrads, 1)]);
     std::vector<uint8_t> touched(E, 0);
     BwdCtx<scalar_t> ctx{splats.data(),
                          &bn,
@@ -630,8 +692,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
                          grad_out.stride(3),
                          final_T.data_ptr<scalar_t>(),
                          n_contrib.data_ptr<int32_t>(),
-                         part_f.data(),
-                         part_s.data(),
+                         part_f.get(),
+                         part_s.get(),
                          touched.data()};
     const auto fn =
         alpha ? backward_tile_fn<scalar_t, true>() : backward_tile_fn<scalar_t, false>();
@@ -658,7 +720,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
         if (k >= 0) {
           for (int64_t e = bn.entry_begin[k]; e < bn.entry_begin[k + 1]; ++e) {
             if (!touched[e]) continue;
-            axpy(gfi, part_f.data() + e * C, scalar_t(1), C);
+            axpy(gfi, part_f.get() + e * C, scalar_t(1), C);
             for (int j = 0; j < kScalarGrads; ++j) acc[j] += part_s[e * kScalarGrads + j];
           }
         }
