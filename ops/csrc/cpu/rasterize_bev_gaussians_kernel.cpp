@@ -143,6 +143,37 @@ GLSS_INLINE T dot(const T* __restrict x, const T* __restrict y, int64_t n) {
   return part[0] + tail;
 }
 
+#ifdef GLSS_X86_DISPATCH
+// dot() for float with AVX-512, the same operations in the same order (two 16-lane partial
+// sums, the same halving tree, the tail added last), so the same bits; GCC spilled the
+// generic version's partial sums to the stack for the tree. Not always_inline (see Bits).
+GLSS_AVX512 inline float dot_avx512(const float* __restrict x, const float* __restrict y,
+                                    int64_t n) {
+  __m512 p0 = _mm512_setzero_ps(), p1 = _mm512_setzero_ps();
+  int64_t i = 0;
+  for (; i + 32 <= n; i += 32) {
+    p0 = _mm512_add_ps(p0, _mm512_mul_ps(_mm512_loadu_ps(x + i), _mm512_loadu_ps(y + i)));
+    p1 = _mm512_add_ps(p1,
+                       _mm512_mul_ps(_mm512_loadu_ps(x + i + 16), _mm512_loadu_ps(y + i + 16)));
+  }
+  float tail = 0;
+  for (; i < n; ++i) tail += x[i] * y[i];
+  const __m512 q = _mm512_add_ps(p0, p1);                                         // w = 16
+  const __m256 h = _mm256_add_ps(_mm512_castps512_ps256(q), _mm512_extractf32x8_ps(q, 1));
+  const __m128 h2 = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1));
+  const __m128 h3 = _mm_add_ps(h2, _mm_movehl_ps(h2, h2));                         // w = 2
+  return (_mm_cvtss_f32(h3) + _mm_cvtss_f32(_mm_shuffle_ps(h3, h3, 1))) + tail;
+}
+#endif
+
+template <int kIsa, typename T>
+GLSS_INLINE T dot_isa(const T* __restrict x, const T* __restrict y, int64_t n) {
+#ifdef GLSS_X86_DISPATCH
+  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<T, float>) return dot_avx512(x, y, n);
+#endif
+  return dot(x, y, n);
+}
+
 // d = pixel centre - mean; the spec's power and alpha in the spec's evaluation order.
 template <typename scalar_t>
 GLSS_INLINE scalar_t gaussian_power(const Splat<scalar_t>& s, scalar_t dx, scalar_t dy) {
@@ -400,7 +431,7 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
           any = true;
         }
         const scalar_t* __restrict gp = G + p * C;
-        const scalar_t fg = dot(f, gp, C);
+        const scalar_t fg = dot_isa<kIsa>(f, gp, C);
         scalar_t w, ga;
         if (kAlpha) {
           const scalar_t one_minus = scalar_t(1) - alpha;
