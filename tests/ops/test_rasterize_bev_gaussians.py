@@ -259,6 +259,24 @@ def test_backward_float32_noncontiguous_and_expanded_grad():
         torch.testing.assert_close(a.grad.double(), r.grad, rtol=2e-4, atol=2e-4)
 
 
+@pytest.mark.parametrize('blend', ['alpha', 'sum'])
+def test_float32_wide_channels_and_partial_tiles(blend):
+    # C = 37: two full 16-channel blocks of the CPU kernel's in-register tile transposes and
+    # a 5-channel tail; 40 columns: full 16-pixel tiles and a partial one; a contiguous
+    # grad_out, so the backward takes its vectorised gather and dot product.
+    m, c, f, o, b = random_gaussians(300, 37, 36, 40, dtype=torch.float32, seed=11)
+    leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    out = rasterize_bev_gaussians(*leaves, b, 1, 36, 40, blend)
+    ref_leaves = [t.detach().double().requires_grad_() for t in (m, c, f, o)]
+    ref = rasterize_bev_gaussians_reference(*ref_leaves, b, 1, 36, 40, blend)
+    torch.testing.assert_close(out.double(), ref, rtol=1e-5, atol=1e-5)
+    g = torch.randn(out.shape, generator=torch.Generator().manual_seed(12))
+    out.backward(g)
+    ref.backward(g.double())
+    for a, r in zip(leaves, ref_leaves):
+        torch.testing.assert_close(a.grad.double(), r.grad, rtol=2e-4, atol=2e-4)
+
+
 def test_deterministic_across_thread_counts():
     m, c, f, o, b = random_gaussians(400, 32, 48, 48, batch=2, dtype=torch.float32, seed=7)
     cot = torch.randn(2, 32, 48, 48, generator=torch.Generator().manual_seed(2))
