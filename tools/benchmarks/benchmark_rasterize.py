@@ -16,7 +16,7 @@ bandwidth floor and our time / floor.
 
 Usage (from the repo root):
     PYTHONPATH=. python tools/benchmarks/benchmark_rasterize.py [--device cuda]
-        [--out results.md | results.json] [--repeats 20] [--no-reference]
+        [--out results.md | results.json] [--repeats 20] [--no-reference] [--threads 1]
 """
 from __future__ import annotations
 
@@ -270,8 +270,12 @@ def main(argv=None) -> int:
     ap.add_argument('--no-reference', action='store_true', help='skip the PyTorch reference')
     ap.add_argument('--no-lss', action='store_true', help='skip the LSS pooling baseline')
     ap.add_argument('--out', help='write the table as .md or .json')
+    ap.add_argument('--threads', type=int, default=0,
+                    help='intra-op threads (torch.set_num_threads); 0 keeps the default')
     args = ap.parse_args(argv)
     device = torch.device(args.device)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     if device.type == 'cuda' and not torch.cuda.is_available():
         ap.error('--device cuda given but torch.cuda.is_available() is False')
     grids = tuple(int(g) for g in args.grids.split(','))
