@@ -157,8 +157,7 @@ def save_picture(runner, path: Path) -> None:
     size = cam_panel.shape[0]
     panels = [cv2.resize(_colorize(pred, gt), (size, size), interpolation=cv2.INTER_NEAREST),
               cv2.resize(_colorize(gt), (size, size), interpolation=cv2.INTER_NEAREST)]
-    titles = ['cameras (FL F FR / BL B BR)', 'predicted vehicle (red: gt outline)',
-              'ground truth vehicle']
+    titles = ['cameras (FL F FR / BL B BR)', 'pred (red: gt)', 'gt vehicle']
     aux = getattr(model.view_transform, 'last_aux', None) or {}
     rows = [np.concatenate([cam_panel] + panels, 1)]
     if 'opacity' in aux:
