@@ -5,8 +5,9 @@ Usage::
     python tools/train.py CONFIG [--work-dir DIR] [--resume [CKPT]] [--amp]
         [--auto-scale-lr] [--cfg-options key=value ...] [--launcher pytorch]
 
-e.g. ``python tools/train.py configs/quickstart/gaussianlss_quickstart_cpu.py`` or, with the
-LSS baseline, ``--cfg-options model.view_transform.type=LSSBaselineTransform``. Multi-GPU:
+e.g. ``python tools/train.py configs/quickstart/gaussianlss_quickstart_cpu.py``, or the LSS
+baseline with ``configs/quickstart/lss_quickstart_cpu.py`` (the ``lss_*`` configs swap only
+the view transformer). Multi-GPU:
 ``bash tools/dist_train.sh CONFIG GPUS``. The repository root is put on ``sys.path``, so the
 configs' ``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``ops`` import from any
 working directory.

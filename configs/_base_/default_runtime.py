@@ -1,12 +1,8 @@
 # Runtime of the GaussianLSS configs (mmengine Runner): hooks, logging, environment.
 default_scope = 'mmdet3d'
-# The plugin package registers everything; the subpackages are listed too so that the configs
-# work whichever subpackages the package __init__ imports.
+# Importing the plugin package registers all of its modules in mmdet3d's registries.
 custom_imports = dict(
-    imports=['projects.GaussianLSS.gaussianlss'] + [
-        f'projects.GaussianLSS.gaussianlss.{m}' for m in (
-            'datasets', 'necks', 'backbones', 'view_transforms', 'bev_decoders', 'heads',
-            'losses', 'segmentors', 'evaluation')],
+    imports=['projects.GaussianLSS.gaussianlss'],
     allow_failed_imports=False)
 
 default_hooks = dict(
