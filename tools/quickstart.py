@@ -212,7 +212,9 @@ def main(argv: list[str] | None = None) -> dict:
     times['total_s'] = time.perf_counter() - t0
     import torch
     results = dict(view_transform=args.view_transform, metrics=metrics, times=times,
-                   epochs=cfg.train_cfg.max_epochs, data_root=str(root),
+                   epochs=cfg.train_cfg.max_epochs,
+                   batch_size=cfg.train_dataloader.batch_size,
+                   lr=cfg.optim_wrapper.optimizer.lr, data_root=str(root),
                    load_average=os.getloadavg(), cpu_count=os.cpu_count(),
                    torch_threads=torch.get_num_threads())
     (work_dir / 'results.json').write_text(json.dumps(results, indent=2))

@@ -32,8 +32,10 @@ test_pipeline = [
     dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
     dict(type='PackGaussianLSSInputs', keys=['img']),
 ]
+# batch 2: twice the optimiser steps per epoch for the same compute (the CPU budget is
+# steps-bound, not throughput-bound)
 train_dataloader = dict(
-    batch_size=4, num_workers=1, persistent_workers=True,
+    batch_size=2, num_workers=1, persistent_workers=True,
     dataset=dict(data_root=data_root, pipeline=train_pipeline))
 val_dataloader = dict(
     batch_size=4, num_workers=1, persistent_workers=True,
@@ -49,18 +51,26 @@ model = dict(
         bev_range=bev_range, bev_scales=(24, 48, 96)),
     bev_decoder=dict(in_channels=channels, channels=(channels, channels, 2 * channels),
                      out_channels=channels, num_blocks=1, stem_kernel=5),
-    bev_head=dict(in_channels=channels, head_channels=16))
+    # Plain positive-weighted BCE (gamma 0, positives x 2.3) instead of the paper's focal loss:
+    # with a few hundred steps from random init, focal loss leaves every probability under the
+    # 0.40-0.50 IoU thresholds. A 5 % prior (about the vehicle share of the 48 m grid) starts
+    # the logits near the optimum; the offset loss (pixels, ~20x the others) is scaled down so
+    # it does not dominate the shared decoder's gradients.
+    bev_head=dict(in_channels=channels, head_channels=16, seg_prior=0.05,
+                  loss_seg=dict(type='GaussianLSSFocalLoss', alpha=0.7, gamma=0.0,
+                                loss_weight=1.0),
+                  loss_offset=dict(type='GaussianLSSOffsetLoss', loss_weight=0.02)))
 
-max_epochs = 4
-lr = 2e-3
+max_epochs = 6
+lr = 3e-3
 optim_wrapper = dict(optimizer=dict(lr=lr, weight_decay=1e-4))
 param_scheduler = [
-    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=20),
-    dict(type='CosineAnnealingLR', T_max=max_epochs, eta_min=lr * 1e-2, by_epoch=True,
+    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=40),
+    dict(type='CosineAnnealingLR', T_max=max_epochs, eta_min=lr * 2e-2, by_epoch=True,
          begin=0, end=max_epochs, convert_to_iter_based=True),
 ]
 train_cfg = dict(max_epochs=max_epochs, val_interval=max_epochs)
-default_hooks = dict(logger=dict(interval=5),
+default_hooks = dict(logger=dict(interval=10),
                      checkpoint=dict(interval=max_epochs, max_keep_ckpts=1))
-log_processor = dict(window_size=5)
+log_processor = dict(window_size=10)
 env_cfg = dict(dist_cfg=dict(backend='gloo'))
