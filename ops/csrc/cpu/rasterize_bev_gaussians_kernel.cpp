@@ -22,6 +22,7 @@
 #include <type_traits>
 #include <string>
 
+#include "../rasterize_bev_gaussians_checks.h"
 #include "rasterize_bev_gaussians_cpu.h"
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
@@ -547,42 +548,15 @@ auto backward_tile_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch
 // ------------------------------------------------------------------------------------------
 // Checks, preprocessing, and the two ops.
 
-bool parse_blend(c10::string_view blend) {
-  TORCH_CHECK(blend == "alpha" || blend == "sum",
-              "rasterize_bev_gaussians: blend must be \"alpha\" or \"sum\", got \"",
-              std::string(blend), "\"");
-  return blend == "alpha";
-}
+constexpr const char* kForwardOp = "rasterize_bev_gaussians_forward (CPU)";
+constexpr const char* kBackwardOp = "rasterize_bev_gaussians_backward (CPU)";
 
-void check_inputs(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
-                  const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
-                  int64_t H, int64_t W) {
-  const char* op = "rasterize_bev_gaussians (CPU)";
-  TORCH_CHECK(features.dim() == 2 && features.size(1) >= 1, op,
-              ": features must be (N, C) with C >= 1, got ", features.sizes());
-  const int64_t N = features.size(0);
-  TORCH_CHECK(means.dim() == 2 && means.size(0) == N && means.size(1) == 2, op,
-              ": means must be (N, 2) = (", N, ", 2), got ", means.sizes());
-  TORCH_CHECK(covs.dim() == 2 && covs.size(0) == N && covs.size(1) == 3, op,
-              ": covs must be (N, 3) = (", N, ", 3), got ", covs.sizes());
-  TORCH_CHECK(opacities.dim() == 1 && opacities.size(0) == N, op, ": opacities must be (N,) = (",
-              N, ",), got ", opacities.sizes());
-  TORCH_CHECK(batch_ids.dim() == 1 && batch_ids.size(0) == N, op, ": batch_ids must be (N,) = (",
-              N, ",), got ", batch_ids.sizes());
-  const auto dt = features.scalar_type();
-  TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, op,
-              ": features must be float32 or float64, got ", dt);
-  TORCH_CHECK(means.scalar_type() == dt && covs.scalar_type() == dt &&
-                  opacities.scalar_type() == dt,
-              op, ": means, covs, opacities and features must share one dtype, got ",
-              means.scalar_type(), ", ", covs.scalar_type(), ", ", opacities.scalar_type(), ", ",
-              dt);
-  TORCH_CHECK(batch_ids.scalar_type() == at::kLong, op, ": batch_ids must be int64, got ",
-              batch_ids.scalar_type());
-  for (const at::Tensor* t : {&means, &covs, &features, &opacities, &batch_ids})
-    TORCH_CHECK(t->device().is_cpu(), op, ": all tensors must be on the CPU, got ", t->device());
-  TORCH_CHECK(B >= 1 && H >= 1 && W >= 1, op,
-              ": batch_size, height and width must be >= 1, got ", B, ", ", H, ", ", W);
+void check_inputs(const char* op, const at::Tensor& means, const at::Tensor& covs,
+                  const at::Tensor& features, const at::Tensor& opacities,
+                  const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W) {
+  check_gaussian_inputs(op, means, covs, features, opacities, batch_ids, B, H, W);
+  TORCH_CHECK(means.device().is_cpu(), op, ": all tensors must be on the CPU, got ",
+              means.device());
   TORCH_CHECK(B * ((H + kTile - 1) / kTile) * ((W + kTile - 1) / kTile) <
                   std::numeric_limits<int32_t>::max(),
               op, ": output too large");
@@ -621,9 +595,9 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
     const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
     const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
-  const bool alpha = parse_blend(blend);
-  check_inputs(means_in, covs_in, features_in, opacities_in, batch_ids_in, batch_size, height,
-               width);
+  const bool alpha = parse_blend(blend, kForwardOp);
+  check_inputs(kForwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
+               batch_size, height, width);
   const auto means = means_in.contiguous(), covs = covs_in.contiguous();
   const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
   const auto batch_ids = batch_ids_in.contiguous();
@@ -667,25 +641,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
     const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
     const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
-  const bool alpha = parse_blend(blend);
-  check_inputs(means_in, covs_in, features_in, opacities_in, batch_ids_in, batch_size, height,
-               width);
-  const char* op = "rasterize_bev_gaussians_backward (CPU)";
+  const bool alpha = parse_blend(blend, kBackwardOp);
+  check_inputs(kBackwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
+               batch_size, height, width);
+  check_backward_state(kBackwardOp, grad_out, final_T_in, n_contrib_in, features_in, batch_size,
+                       height, width);
   const int64_t N = features_in.size(0), C = features_in.size(1);
-  TORCH_CHECK(grad_out.dim() == 4 && grad_out.size(0) == batch_size && grad_out.size(1) == C &&
-                  grad_out.size(2) == height && grad_out.size(3) == width,
-              op, ": grad_out must be (", batch_size, ", ", C, ", ", height, ", ", width,
-              "), got ", grad_out.sizes());
-  TORCH_CHECK(grad_out.scalar_type() == features_in.scalar_type() && grad_out.device().is_cpu(),
-              op, ": grad_out must be a CPU tensor of dtype ", features_in.scalar_type());
-  TORCH_CHECK(final_T_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
-                  final_T_in.scalar_type() == features_in.scalar_type(),
-              op, ": final_T must be (B, H, W) of the input dtype, got ", final_T_in.sizes(), " ",
-              final_T_in.scalar_type());
-  TORCH_CHECK(n_contrib_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
-                  n_contrib_in.scalar_type() == at::kInt,
-              op, ": n_contrib must be (B, H, W) int32, got ", n_contrib_in.sizes(), " ",
-              n_contrib_in.scalar_type());
   const auto means = means_in.contiguous(), covs = covs_in.contiguous();
   const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
   const auto batch_ids = batch_ids_in.contiguous();

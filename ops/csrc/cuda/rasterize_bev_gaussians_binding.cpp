@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "../rasterize_bev_gaussians.h"
+#include "../rasterize_bev_gaussians_checks.h"
 #include "rasterize_bev_gaussians_cuda.h"
 
 namespace gaussian_lss {
@@ -69,49 +70,18 @@ void check_result(const cuda::Result& r, const char* op, const TorchScratch& scr
   }
 }
 
-cuda::Blend parse_blend(c10::string_view blend, const char* op) {
-  const bool alpha = blend == c10::string_view("alpha");
-  TORCH_CHECK(alpha || blend == c10::string_view("sum"), op,
-              ": blend must be \"alpha\" or \"sum\", got \"", std::string(blend.data(), blend.size()),
-              "\"");
-  return alpha ? cuda::Blend::kAlpha : cuda::Blend::kSum;
+cuda::Blend parse_cuda_blend(c10::string_view blend, const char* op) {
+  return parse_blend(blend, op) ? cuda::Blend::kAlpha : cuda::Blend::kSum;
 }
 
 void check_inputs(const char* op, const at::Tensor& means, const at::Tensor& covs,
                   const at::Tensor& features, const at::Tensor& opacities,
                   const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W) {
-  TORCH_CHECK(features.dim() == 2 && features.size(1) >= 1, op,
-              ": features must be (N, C) with C >= 1, got ", features.sizes());
-  const int64_t N = features.size(0);
-  TORCH_CHECK(means.dim() == 2 && means.size(0) == N && means.size(1) == 2, op,
-              ": means must be (N, 2) = (", N, ", 2), got ", means.sizes());
-  TORCH_CHECK(covs.dim() == 2 && covs.size(0) == N && covs.size(1) == 3, op,
-              ": covs must be (N, 3) = (", N, ", 3), got ", covs.sizes());
-  TORCH_CHECK(opacities.dim() == 1 && opacities.size(0) == N, op,
-              ": opacities must be (N,) = (", N, ",), got ", opacities.sizes());
-  TORCH_CHECK(batch_ids.dim() == 1 && batch_ids.size(0) == N, op,
-              ": batch_ids must be (N,) = (", N, ",), got ", batch_ids.sizes());
-  const auto dt = features.scalar_type();
-  TORCH_CHECK(dt == at::kFloat || dt == at::kDouble, op,
-              ": features must be float32 or float64, got ", dt);
-  TORCH_CHECK(means.scalar_type() == dt && covs.scalar_type() == dt &&
-                  opacities.scalar_type() == dt,
-              op, ": means, covs, opacities and features must share one dtype, got ",
-              means.scalar_type(), ", ", covs.scalar_type(), ", ", opacities.scalar_type(), ", ",
-              dt);
-  TORCH_CHECK(batch_ids.scalar_type() == at::kLong, op, ": batch_ids must be int64, got ",
-              batch_ids.scalar_type());
+  check_gaussian_inputs(op, means, covs, features, opacities, batch_ids, B, H, W);
   TORCH_CHECK(means.is_cuda(), op, ": means must be a CUDA tensor, got ", means.device());
-  const std::pair<const char*, const at::Tensor*> named[] = {
-      {"covs", &covs}, {"features", &features}, {"opacities", &opacities},
-      {"batch_ids", &batch_ids}};
-  for (const auto& [name, t] : named) {
-    TORCH_CHECK(t->device() == means.device(), op, ": ", name, " must be on ", means.device(),
-                " like means, got ", t->device());
-  }
-  TORCH_CHECK(N < (int64_t{1} << 31), op, ": at most 2^31 - 1 Gaussians, got N = ", N);
-  TORCH_CHECK(B >= 1 && H >= 1 && W >= 1, op,
-              ": batch_size, height and width must be >= 1, got ", B, ", ", H, ", ", W);
+  // The kernels index Gaussians with 32-bit ints and pixels with 30-bit coordinates.
+  TORCH_CHECK(features.size(0) < (int64_t{1} << 31), op,
+              ": at most 2^31 - 1 Gaussians, got N = ", features.size(0));
   TORCH_CHECK(H < (int64_t{1} << 30) && W < (int64_t{1} << 30), op,
               ": height and width must be < 2^30, got ", H, ", ", W);
 }
@@ -141,7 +111,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cuda(
     const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
     const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
-  const cuda::Blend mode = parse_blend(blend, kForwardOp);
+  const cuda::Blend mode = parse_cuda_blend(blend, kForwardOp);
   check_inputs(kForwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
   const c10::cuda::CUDAGuard guard(means_in.device());
@@ -176,31 +146,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cuda(
     const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
     const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
-  const cuda::Blend mode = parse_blend(blend, kBackwardOp);
+  const cuda::Blend mode = parse_cuda_blend(blend, kBackwardOp);
   check_inputs(kBackwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
+  check_backward_state(kBackwardOp, grad_out_in, final_T_in, n_contrib_in, features_in,
+                       batch_size, height, width);
   const int64_t N = features_in.size(0);
   const int64_t C = features_in.size(1);
-  const auto dt = features_in.scalar_type();
-  TORCH_CHECK(grad_out_in.dim() == 4 && grad_out_in.size(0) == batch_size &&
-                  grad_out_in.size(1) == C && grad_out_in.size(2) == height &&
-                  grad_out_in.size(3) == width,
-              kBackwardOp, ": grad_out must be (", batch_size, ", ", C, ", ", height, ", ", width,
-              "), got ", grad_out_in.sizes());
-  TORCH_CHECK(grad_out_in.scalar_type() == dt && grad_out_in.device() == means_in.device(),
-              kBackwardOp, ": grad_out must be a ", dt, " tensor on ", means_in.device(),
-              ", got ", grad_out_in.scalar_type(), " on ", grad_out_in.device());
-  TORCH_CHECK(final_T_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
-                  final_T_in.scalar_type() == dt && final_T_in.device() == means_in.device(),
-              kBackwardOp, ": final_T must be (B, H, W) = (", batch_size, ", ", height, ", ",
-              width, ") of dtype ", dt, " on ", means_in.device(), ", got ", final_T_in.sizes(),
-              " ", final_T_in.scalar_type(), " on ", final_T_in.device());
-  TORCH_CHECK(n_contrib_in.sizes() == at::IntArrayRef({batch_size, height, width}) &&
-                  n_contrib_in.scalar_type() == at::kInt &&
-                  n_contrib_in.device() == means_in.device(),
-              kBackwardOp, ": n_contrib must be (B, H, W) = (", batch_size, ", ", height, ", ",
-              width, ") int32 on ", means_in.device(), ", got ", n_contrib_in.sizes(), " ",
-              n_contrib_in.scalar_type(), " on ", n_contrib_in.device());
   const c10::cuda::CUDAGuard guard(means_in.device());
   const auto means = means_in.contiguous();
   const auto covs = covs_in.contiguous();
