@@ -4,7 +4,7 @@ Usage (``bash tools/quickstart.sh`` sets up the environment and runs this)::
 
     python tools/quickstart.py [--data-root data/nuscenes_synthetic] [--work-dir
         work_dirs/quickstart] [--view-transform GaussianLSSTransform|LSSBaselineTransform]
-        [--epochs N] [--image-size W H] [--cfg-options key=value ...]
+        [--epochs N] [--image-size W H] [--threads N] [--cfg-options key=value ...]
 
 Steps, each printed as it runs:
 
@@ -57,6 +57,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help='camera size of a generated dataset (default: the preset, 1600x900)')
     p.add_argument('--epochs', type=int, default=None, help='training epochs (config default)')
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--threads', type=int, default=1,
+                   help='torch intra-op threads of the main process (default 1: with the data '
+                        'worker on the other core this fills 2 cores; 2 threads on a shared '
+                        '2-core machine measured ~7x slower per iteration from oversubscription)')
     p.add_argument('--cfg-options', nargs='+', action=DictAction, help='config overrides')
     return p.parse_args(argv)
 
@@ -183,7 +187,11 @@ def save_picture(runner, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    if args.threads < 1:
+        raise ValueError(f'--threads must be >= 1, got {args.threads}')
     t0 = time.perf_counter()
+    import torch
+    torch.set_num_threads(args.threads)
     root = Path(args.data_root).resolve()
     work_dir = Path(args.work_dir).resolve()
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -210,7 +218,6 @@ def main(argv: list[str] | None = None) -> dict:
     log('drawing the picture ...')
     save_picture(runner, work_dir / 'quickstart.png')
     times['total_s'] = time.perf_counter() - t0
-    import torch
     results = dict(view_transform=args.view_transform, metrics=metrics, times=times,
                    epochs=cfg.train_cfg.max_epochs,
                    batch_size=cfg.train_dataloader.batch_size,

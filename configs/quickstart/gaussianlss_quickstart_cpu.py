@@ -19,7 +19,8 @@ train_pipeline = [
     # fit the width, keep the bottom 96 rows (the sky carries nothing)
     dict(type='GaussianLSSImageAug', final_size=image_size, bot_pct_lim=(0.0, 0.05),
          rot_lim=(-3.0, 3.0)),
-    dict(type='GaussianLSSBEVAug', rot_range=(-0.3927, 0.3927), flip_x_prob=0.5,
+    # +-10 deg BEV rotation (not the paper's 22.5): the short run underfits, not overfits
+    dict(type='GaussianLSSBEVAug', rot_range=(-0.1745, 0.1745), flip_x_prob=0.5,
          flip_y_prob=0.5),
     dict(type='GaussianLSSBEVTargets', bev_range=bev_range, resolution=bev_resolution),
     dict(type='PackGaussianLSSInputs', keys=['img']),
@@ -51,13 +52,13 @@ model = dict(
         bev_range=bev_range, bev_scales=(24, 48, 96)),
     bev_decoder=dict(in_channels=channels, channels=(channels, channels, 2 * channels),
                      out_channels=channels, num_blocks=1, stem_kernel=5),
-    # Plain positive-weighted BCE (gamma 0, positives x 2.3) instead of the paper's focal loss:
+    # Plain positive-weighted BCE (gamma 0, positives x 3) instead of the paper's focal loss:
     # with a few hundred steps from random init, focal loss leaves every probability under the
     # 0.40-0.50 IoU thresholds. A 5 % prior (about the vehicle share of the 48 m grid) starts
     # the logits near the optimum; the offset loss (pixels, ~20x the others) is scaled down so
     # it does not dominate the shared decoder's gradients.
     bev_head=dict(in_channels=channels, head_channels=16, seg_prior=0.05,
-                  loss_seg=dict(type='GaussianLSSFocalLoss', alpha=0.7, gamma=0.0,
+                  loss_seg=dict(type='GaussianLSSFocalLoss', alpha=0.75, gamma=0.0,
                                 loss_weight=1.0),
                   loss_offset=dict(type='GaussianLSSOffsetLoss', loss_weight=0.02)))
 
