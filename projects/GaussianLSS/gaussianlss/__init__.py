@@ -5,7 +5,7 @@ with ``custom_imports = dict(imports=['projects.GaussianLSS.gaussianlss'])``. It
 need the compiled ``ops._C`` extension: the splatting op reports a missing build at its
 first call.
 """
-from . import (backbones, bev_decoders, datasets, evaluation, heads, losses, necks,  # noqa: F401
-               segmentors, view_transforms)
+from . import (backbones, bev_decoders, datasets, detectors, engine,  # noqa: F401
+               evaluation, heads, losses, necks, segmentors, view_transforms)
 
 __version__ = '0.1.0'

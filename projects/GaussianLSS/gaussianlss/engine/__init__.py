@@ -1,0 +1,1 @@
+"""Training-loop pieces (mmengine hooks) of the plugin."""
