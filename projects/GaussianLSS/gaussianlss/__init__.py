@@ -7,5 +7,6 @@ first call.
 """
 from . import (backbones, bev_decoders, datasets, detectors, engine,  # noqa: F401
                evaluation, heads, losses, necks, segmentors, view_transforms)
+from . import task_modules  # noqa: F401  (query detector: assigner, box coder)
 
 __version__ = '0.1.0'
