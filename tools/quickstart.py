@@ -118,71 +118,17 @@ def build_cfg(args: argparse.Namespace, root: Path, work_dir: Path):
     return cfg
 
 
-def _colorize(prob, gt=None):
-    """(H, W) probability (+ optional gt) -> (H, W, 3) uint8 BGR, y up (front at the top)."""
-    import numpy as np
-
-    img = (np.clip(prob, 0, 1) * 255).astype(np.uint8)
-    out = np.stack([img] * 3, -1)
-    if gt is not None:
-        edge = (gt > 0.5).astype(np.uint8)
-        import cv2
-        contour = cv2.morphologyEx(edge, cv2.MORPH_GRADIENT, np.ones((2, 2), np.uint8)) > 0
-        out[contour] = (0, 0, 255)
-    return out[::-1].copy()  # rows are +y (forward): flip so forward is up
-
-
 def save_picture(runner, path: Path) -> None:
-    """Camera images, predicted vs ground-truth vehicle BEV and opacity of one val sample."""
+    """One val sample: cameras (low-opacity regions tinted), predicted vs ground-truth vehicle
+    BEV, depth uncertainty and the splatted Gaussians (the drawing of tools/visualize.py)."""
     import cv2
-    import numpy as np
-    import torch
 
-    model = runner.model
-    model.eval()
-    loader = runner.test_dataloader
-    data = next(iter(loader))
-    with torch.no_grad():
-        data = model.data_preprocessor(data, False)
-        out = model.predict(data['inputs'], data['data_samples'])
-    s = out[0]
-    imgs = data['inputs']['imgs'][0]  # (N, 3, H, W) normalised RGB
-    mean = torch.tensor([123.675, 116.28, 103.53]).view(3, 1, 1)
-    std = torch.tensor([58.395, 57.12, 57.375]).view(3, 1, 1)
-    cams = [(im * std + mean).clamp(0, 255).byte().permute(1, 2, 0).numpy()[..., ::-1]
-            for im in imgs]
-    h, w = cams[0].shape[:2]
-    top = np.concatenate(cams[:3], 1)
-    bottom = np.concatenate(cams[3:6], 1) if len(cams) >= 6 else np.zeros_like(top)
-    cam_panel = np.concatenate([top, bottom], 0)
-    groups = list(s.metainfo['bev_target_groups'])
-    pred = s.pred_bev.seg[0].cpu().numpy()
-    gt = s.gt_bev.seg[groups.index(s.pred_bev.groups[0])].cpu().numpy()
-    size = cam_panel.shape[0]
-    panels = [cv2.resize(_colorize(pred, gt), (size, size), interpolation=cv2.INTER_NEAREST),
-              cv2.resize(_colorize(gt), (size, size), interpolation=cv2.INTER_NEAREST)]
-    titles = ['cameras (FL F FR / BL B BR)', 'pred (red: gt)', 'gt vehicle']
-    aux = getattr(model.view_transform, 'last_aux', None) or {}
-    rows = [np.concatenate([cam_panel] + panels, 1)]
-    if 'opacity' in aux:
-        op = aux['opacity'][0].cpu().numpy()  # (N, fH, fW)
-        tiles = [cv2.resize((np.clip(o, 0, 1) * 255).astype(np.uint8), (w, h),
-                            interpolation=cv2.INTER_NEAREST) for o in op]
-        op_panel = np.concatenate([np.concatenate(tiles[:3], 1),
-                                   np.concatenate(tiles[3:6], 1)], 0)
-        op_panel = cv2.applyColorMap(op_panel, cv2.COLORMAP_VIRIDIS)
-        pad = np.zeros((op_panel.shape[0], rows[0].shape[1] - op_panel.shape[1], 3), np.uint8)
-        rows.append(np.concatenate([op_panel, pad], 1))
-        titles.append('GaussianLSS opacity per feature pixel (bright = kept)')
-    canvas = np.concatenate(rows, 0)
-    y = 16
-    for i, t in enumerate(titles[:3]):
-        x = [0, cam_panel.shape[1], cam_panel.shape[1] + size][i] + 4
-        cv2.putText(canvas, t, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 255, 255), 1)
-    if len(titles) > 3:
-        cv2.putText(canvas, titles[3], (4, rows[0].shape[0] + 16), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.45, (0, 255, 255), 1)
-    cv2.imwrite(str(path), canvas)
+    from projects.GaussianLSS.gaussianlss.visualization import (predict_for_visualization,
+                                                                prediction_figure)
+
+    data = next(iter(runner.test_dataloader))
+    vis = predict_for_visualization(runner.model, data)
+    cv2.imwrite(str(path), prediction_figure(vis[0], draw_ellipses=True))
 
 
 def main(argv: list[str] | None = None) -> dict:

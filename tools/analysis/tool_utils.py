@@ -1,0 +1,136 @@
+"""Shared plumbing of the analysis, benchmark and visualisation tools (not a CLI).
+
+Loading a config with overrides, building a model (random init or a checkpoint) and a
+dataloader without a Runner, Markdown tables and JSON output. The tools put this folder on
+``sys.path`` and import it as ``tool_utils``.
+"""
+from __future__ import annotations
+
+import json
+import os.path as osp
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+
+def load_config(path: str | Path, cfg_options: dict | None = None, data_root: str | None = None):
+    """The config at ``path`` with ``cfg_options`` merged, its custom imports done and the
+    default scope set.
+
+    Args:
+        path: config file.
+        cfg_options: ``--cfg-options`` overrides (key -> value).
+        data_root: if given, replaces ``data_root`` of the train/val/test datasets.
+    """
+    from mmengine.config import Config
+    from mmengine.registry import init_default_scope
+
+    if not osp.isfile(str(path)):
+        raise FileNotFoundError(f'config file not found: {path}')
+    cfg = Config.fromfile(str(path))
+    if cfg_options:
+        cfg.merge_from_dict(cfg_options)
+    if data_root is not None:
+        root = str(data_root).rstrip('/') + '/'
+        cfg.data_root = root
+        for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+            if split in cfg:
+                cfg[split].dataset.data_root = root
+    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    return cfg
+
+
+def build_model(cfg, checkpoint: str | None = None, device: str = 'cpu'):
+    """The config's model on ``device`` in eval mode: initialised weights, then the
+    checkpoint's if given (``None`` or ``'none'``: random init)."""
+    import torch
+    from mmdet3d.registry import MODELS
+    from mmengine.runner import load_checkpoint
+
+    import logging
+
+    from mmengine.logging import MMLogger
+
+    model = MODELS.build(cfg.model)
+    logger = MMLogger.get_current_instance()
+    level = logger.level
+    logger.setLevel(logging.WARNING)  # init_weights logs every parameter at INFO
+    try:
+        model.init_weights()
+    finally:
+        logger.setLevel(level)
+    if checkpoint not in (None, '', 'none'):
+        if not osp.isfile(checkpoint):
+            raise FileNotFoundError(f'checkpoint file not found: {checkpoint}')
+        load_checkpoint(model, checkpoint, map_location='cpu', strict=False, logger='silent')
+    model.to(torch.device(device))
+    model.eval()
+    return model
+
+
+def build_loader(cfg, split: str = 'test', batch_size: int | None = None,
+                 indices: Sequence[int] | int | None = None, shuffle: bool = False):
+    """A dataloader of ``{split}_dataloader`` with no worker processes.
+
+    Args:
+        cfg: the config.
+        split: 'train', 'val' or 'test'.
+        batch_size: overrides the config's batch size.
+        indices: keep only these dataset indices (or the first ``indices`` samples).
+        shuffle: shuffle the samples (the config's sampler otherwise decides).
+    """
+    import copy
+
+    from mmengine.runner import Runner
+
+    key = f'{split}_dataloader'
+    if key not in cfg:
+        raise KeyError(f'the config has no {key}')
+    dl = copy.deepcopy(cfg[key])
+    dl.num_workers = 0
+    dl.persistent_workers = False
+    dl.pop('prefetch_factor', None)
+    if batch_size is not None:
+        dl.batch_size = int(batch_size)
+    if indices is not None:
+        dl.dataset.indices = indices if isinstance(indices, int) else list(indices)
+    dl.sampler = dict(type='DefaultSampler', shuffle=shuffle)
+    return Runner.build_dataloader(dl)
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A GitHub Markdown table; floats printed with 4 significant digits."""
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return f'{v:.4g}'
+        return str(v)
+
+    lines = ['| ' + ' | '.join(headers) + ' |', '|' + '|'.join('---' for _ in headers) + '|']
+    lines += ['| ' + ' | '.join(fmt(v) for v in r) + ' |' for r in rows]
+    return '\n'.join(lines)
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON, creating the folder."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(obj, indent=2))
+    return p
+
+
+def parse_cfg_options(pairs: Sequence[str] | None) -> dict:
+    """``key=value`` strings to a dict, with mmengine's DictAction value parsing."""
+    from mmengine.config import DictAction
+
+    if not pairs:
+        return {}
+    ns: dict = {}
+    action = DictAction(option_strings=['--cfg-options'], dest='x')
+    holder = type('NS', (), {})()
+    action(None, holder, list(pairs))
+    ns.update(getattr(holder, 'x'))
+    return ns
