@@ -1,0 +1,113 @@
+r"""Per-epoch statistics of the Gaussians that GaussianLSS's opacity threshold keeps.
+
+After every training iteration the view transformer's ``last_aux`` holds the number of
+candidate Gaussians ``n`` (one per feature pixel of every view of the batch) and the number
+``r`` with opacity above ``opacity_threshold`` (the ones splatted). Over the ``I`` iterations
+of an epoch (and all ranks) the hook reports
+
+.. math::
+    \bar f = \frac{1}{I} \sum_i \frac{r_i}{n_i}, \qquad
+    \bar r = \frac{1}{I} \sum_i \frac{r_i}{B_i}, \qquad \bar n = \frac{1}{I} \sum_i
+    \frac{n_i}{B_i}
+
+(mean retained fraction, mean retained and candidate Gaussians per sample, ``B_i`` the batch
+size), as one JSON line per epoch in ``<work_dir>/retained_gaussians.jsonl`` and in the log;
+``tools/analysis/plot_retained_gaussians.py`` plots the file.
+"""
+from __future__ import annotations
+
+import json
+import os.path as osp
+from typing import Any
+
+import torch
+from mmdet3d.registry import HOOKS
+from mmengine.dist import all_reduce, is_main_process
+from mmengine.hooks import Hook
+from mmengine.model import is_model_wrapper
+
+__all__ = ['GaussianLSSRetainedGaussiansHook', 'find_view_transform']
+
+
+def find_view_transform(model: Any, attr: str = 'view_transform') -> Any:
+    """The view transformer of a (possibly DDP-wrapped) model, or None."""
+    if is_model_wrapper(model):
+        model = model.module
+    return getattr(model, attr, None)
+
+
+@HOOKS.register_module()
+class GaussianLSSRetainedGaussiansHook(Hook):
+    """Log the mean fraction and count of Gaussians kept by the opacity threshold per epoch.
+
+    Add it with ``custom_hooks = [dict(type='GaussianLSSRetainedGaussiansHook')]``. Models
+    whose view transformer reports no retention (the LSS baseline) give no lines.
+
+    Args:
+        out_file: JSON lines file name, relative to the work dir (or absolute).
+        view_transform_attr: attribute of the model holding the view transformer.
+    """
+
+    priority = 'LOW'
+
+    def __init__(self, out_file: str = 'retained_gaussians.jsonl',
+                 view_transform_attr: str = 'view_transform') -> None:
+        if not out_file:
+            raise ValueError('GaussianLSSRetainedGaussiansHook: out_file must not be empty')
+        self.out_file = out_file
+        self.view_transform_attr = view_transform_attr
+        self._reset()
+
+    def _reset(self) -> None:
+        # sums of fraction, retained per sample, candidates per sample, iterations
+        self._sums = [0.0, 0.0, 0.0, 0.0]
+
+    def out_path(self, runner) -> str:
+        """The JSON lines file of ``runner``."""
+        return self.out_file if osp.isabs(self.out_file) else osp.join(runner.work_dir,
+                                                                       self.out_file)
+
+    def before_train_epoch(self, runner) -> None:
+        self._reset()
+
+    def after_train_iter(self, runner, batch_idx: int, data_batch: Any = None,
+                         outputs: Any = None) -> None:
+        vt = find_view_transform(runner.model, self.view_transform_attr)
+        aux = getattr(vt, 'last_aux', None) or {}
+        if 'num_gaussians_retained' not in aux or 'num_gaussians' not in aux:
+            return
+        total = float(aux['num_gaussians'])
+        per_sample = aux.get('num_gaussians_retained_per_sample')
+        batch = int(per_sample.numel()) if per_sample is not None else 1
+        retained = float(aux['num_gaussians_retained'])
+        self._sums[0] += retained / max(total, 1.0)
+        self._sums[1] += retained / batch
+        self._sums[2] += total / batch
+        self._sums[3] += 1.0
+
+    def after_train_epoch(self, runner) -> None:
+        sums = torch.tensor(self._sums, dtype=torch.float64)
+        if torch.distributed.is_available() and torch.distributed.is_initialized() and \
+                torch.distributed.get_backend() == 'nccl':
+            sums = sums.cuda()
+        all_reduce(sums, op='sum')  # no-op without a process group
+        sums = sums.cpu().tolist()
+        iters = sums[3]
+        if iters == 0:
+            return
+        vt = find_view_transform(runner.model, self.view_transform_attr)
+        record = dict(epoch=runner.epoch + 1, iter=runner.iter,
+                      retained_fraction=sums[0] / iters,
+                      retained_per_sample=sums[1] / iters,
+                      gaussians_per_sample=sums[2] / iters, iterations=int(iters),
+                      opacity_threshold=float(getattr(vt, 'opacity_threshold', float('nan'))))
+        runner.message_hub.update_scalar('train/retained_fraction_epoch',
+                                         record['retained_fraction'])
+        runner.logger.info(
+            f"Epoch {record['epoch']}: the opacity threshold "
+            f"{record['opacity_threshold']:g} kept {100 * record['retained_fraction']:.2f} % "
+            f"of the Gaussians ({record['retained_per_sample']:.0f} of "
+            f"{record['gaussians_per_sample']:.0f} per sample, mean of {int(iters)} iterations over all ranks)")
+        if is_main_process():
+            with open(self.out_path(runner), 'a') as f:
+                f.write(json.dumps(record) + '\n')
