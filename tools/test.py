@@ -60,6 +60,14 @@ def main(argv: list[str] | None = None) -> dict:
     elif cfg.get('work_dir', None) is None:
         cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(args.config))[0])
     cfg.load_from = args.checkpoint
+    # --launcher pytorch without CUDA: gloo process group and CPU DDP
+    analysis = str(REPO_ROOT / 'tools' / 'analysis')
+    sys.path.insert(0, analysis)
+    try:
+        import tool_utils
+    finally:
+        sys.path.remove(analysis)
+    tool_utils.setup_cpu_distributed(cfg)
     runner = Runner.from_cfg(cfg) if 'runner_type' not in cfg else RUNNERS.build(cfg)
     metrics = runner.test()
     metrics = {k: float(v) for k, v in metrics.items()}

@@ -3,12 +3,14 @@
 Usage::
 
     python tools/train.py CONFIG [--work-dir DIR] [--resume [CKPT]] [--amp]
-        [--auto-scale-lr] [--cfg-options key=value ...] [--launcher pytorch]
+        [--auto-scale-lr] [--sync-bn torch|mmcv] [--cfg-options key=value ...]
+        [--launcher pytorch]
 
 e.g. ``python tools/train.py configs/quickstart/gaussianlss_quickstart_cpu.py``, or the LSS
 baseline with ``configs/quickstart/lss_quickstart_cpu.py`` (the ``lss_*`` configs swap only
 the view transformer). Multi-GPU:
-``bash tools/dist_train.sh CONFIG GPUS``. The repository root is put on ``sys.path``, so the
+``bash tools/dist_train.sh CONFIG GPUS`` (torchrun; on a machine without CUDA the ranks run
+on CPU with gloo). The repository root is put on ``sys.path``, so the
 configs' ``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``ops`` import from any
 working directory.
 """
@@ -34,7 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument('--work-dir', help='folder for logs and checkpoints')
     parser.add_argument('--amp', action='store_true',
                         help='automatic mixed precision (AmpOptimWrapper, dynamic loss scale)')
-    parser.add_argument('--sync_bn', choices=['none', 'torch', 'mmcv'], default='none',
+    parser.add_argument('--sync_bn', '--sync-bn', choices=['none', 'torch', 'mmcv'],
+                        default='none',
                         help='convert BatchNorm layers to SyncBatchNorm (multi-GPU)')
     parser.add_argument('--auto-scale-lr', action='store_true',
                         help='scale the lr by total batch / auto_scale_lr.base_batch_size')
@@ -94,12 +97,25 @@ def build_cfg(args: argparse.Namespace):
     return cfg
 
 
+def _cpu_distributed(cfg) -> None:
+    """``--launcher pytorch`` without CUDA: gloo process group and CPU DDP (see
+    ``tools/analysis/tool_utils.setup_cpu_distributed``)."""
+    analysis = str(REPO_ROOT / 'tools' / 'analysis')
+    sys.path.insert(0, analysis)
+    try:
+        import tool_utils
+    finally:
+        sys.path.remove(analysis)
+    tool_utils.setup_cpu_distributed(cfg)
+
+
 def main(argv: list[str] | None = None):
     args = parse_args(argv)
     from mmengine.registry import RUNNERS
     from mmengine.runner import Runner
 
     cfg = build_cfg(args)
+    _cpu_distributed(cfg)
     runner = Runner.from_cfg(cfg) if 'runner_type' not in cfg else RUNNERS.build(cfg)
     runner.train()
     return runner

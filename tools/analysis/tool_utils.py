@@ -134,3 +134,38 @@ def parse_cfg_options(pairs: Sequence[str] | None) -> dict:
     action(None, holder, list(pairs))
     ns.update(getattr(holder, 'x'))
     return ns
+
+
+def setup_cpu_distributed(cfg) -> bool:
+    """Make ``launcher='pytorch'`` work on a machine without CUDA (gloo on CPU).
+
+    mmengine's PyTorch launcher calls ``torch.cuda.set_device`` and wraps the model in DDP
+    with ``device_ids=[LOCAL_RANK]``; both fail without a GPU. Here the process group is
+    initialised with gloo from torchrun's environment (``MASTER_ADDR``, ``MASTER_PORT``,
+    ``RANK``, ``WORLD_SIZE``) before the Runner is built (the Runner then skips its own
+    initialisation), and the model wrapper gets ``device_ids=None`` (CPU DDP). With CUDA, or
+    another launcher, nothing changes.
+
+    Returns:
+        True if it set up CPU distributed training.
+    """
+    import torch
+    import torch.distributed as dist
+
+    if cfg.get('launcher', 'none') != 'pytorch' or torch.cuda.is_available():
+        return False
+    if cfg.get('sync_bn', None):
+        raise ValueError('--sync_bn needs CUDA devices (SyncBatchNorm has no CPU kernel); '
+                         'this machine has none')
+    backend = cfg.get('env_cfg', {}).get('dist_cfg', {}).get('backend', 'gloo')
+    if backend != 'gloo':
+        backend = 'gloo'  # nccl needs GPUs; the config's choice is for GPU machines
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend)
+    wrapper = dict(cfg.get('model_wrapper_cfg', None) or {})
+    wrapper.setdefault('type', 'MMDistributedDataParallel')
+    wrapper.setdefault('broadcast_buffers', False)
+    wrapper.setdefault('find_unused_parameters', cfg.get('find_unused_parameters', False))
+    wrapper['device_ids'] = None
+    cfg.model_wrapper_cfg = wrapper
+    return True
