@@ -20,6 +20,7 @@ import importlib.util
 import json
 import re
 import sys
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -74,6 +75,8 @@ def evaluate(config: str, checkpoint: str, distances: list[float], out_json: Pat
     spec.loader.exec_module(test)
     opts = dict(options)
     opts['test_evaluator.distances'] = list(distances)
+    # one mmengine Visualizer per name and process: a fresh name keeps this run's logs here
+    opts.setdefault('visualizer.name', f'iou_vs_distance_{out_json.stem}_{time.time_ns()}')
     if data_root is not None:
         root = data_root.rstrip('/') + '/'
         for split in ('train', 'val', 'test'):

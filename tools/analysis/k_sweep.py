@@ -14,8 +14,9 @@ Usage::
 
 A run's result is ``<work dir>/k_sweep_result.json`` (config, k, test metrics), written after
 its test; runs that have one are not trained again (unless ``--retrain``). Work dirs of other
-trainings are collected from their ``*/vis_data/scalars.json`` (the last evaluation) and k from
-the config mmengine dumped into the work dir. Writes ``k_sweep.json``, ``k_sweep.md`` and
+trainings are collected from their newest evaluation log (``*/vis_data/scalars.json`` of a
+training with validation, or the ``<timestamp>/<timestamp>.json`` of a test) and k from the
+config mmengine dumped into the work dir. Writes ``k_sweep.json``, ``k_sweep.md`` and
 ``k_sweep.png`` (IoU against k) into ``--out-dir`` (default: the work root) and prints the
 table.
 """
@@ -108,9 +109,12 @@ def train_and_test(config: str, k: float | None, work_dir: Path, options: dict) 
         opts['model.view_transform.error_tolerance'] = k
     k_value = config_k(config, opts)
     train, test = _load_tool('train'), _load_tool('test')
+    # mmengine keeps one Visualizer per name in the process: a fixed name (the configs' is
+    # 'visualizer') would send every later run's scalars into the first run's log dir
+    stamp = time.strftime('%Y%m%d_%H%M%S')
+    opts.setdefault('visualizer.name', f'k_sweep_{work_dir.name}_{stamp}_train')
     t0 = time.perf_counter()
-    train.main([config, '--work-dir', str(work_dir), '--cfg-options', *_opts(opts)]
-               if opts else [config, '--work-dir', str(work_dir)])
+    train.main([config, '--work-dir', str(work_dir), '--cfg-options', *_opts(opts)])
     train_s = time.perf_counter() - t0
     ckpts = sorted(work_dir.glob('epoch_*.pth'), key=lambda p: int(p.stem.split('_')[1]))
     if not ckpts:
@@ -118,9 +122,9 @@ def train_and_test(config: str, k: float | None, work_dir: Path, options: dict) 
     if not ckpts:
         raise FileNotFoundError(f'training {config} wrote no checkpoint into {work_dir}')
     t0 = time.perf_counter()
-    test_args = [config, str(ckpts[-1]), '--work-dir', str(work_dir / 'test')]
-    if opts:
-        test_args += ['--cfg-options', *_opts(opts)]
+    opts['visualizer.name'] = f'k_sweep_{work_dir.name}_{stamp}_test'
+    test_args = [config, str(ckpts[-1]), '--work-dir', str(work_dir / 'test'),
+                 '--cfg-options', *_opts(opts)]
     metrics = test.main(test_args)
     result = dict(config=str(config), k=k_value, metrics=metrics, checkpoint=str(ckpts[-1]),
                   train_s=train_s, test_s=time.perf_counter() - t0)
@@ -132,20 +136,28 @@ def collect(work_dir: Path) -> dict:
     """The result of a finished work dir (see the module docstring)."""
     if (work_dir / RESULT).is_file():
         return json.loads((work_dir / RESULT).read_text())
-    scalars = sorted(work_dir.glob('*/vis_data/scalars.json'), key=lambda p: p.stat().st_mtime)
+    # training logs (val scalars) and test logs (<timestamp>/<timestamp>.json), newest first
+    logs = list(work_dir.glob('**/vis_data/scalars.json')) + [
+        p for p in work_dir.glob('**/*.json') if p.stem == p.parent.name]
+    logs = sorted(set(logs), key=lambda p: p.stat().st_mtime)
     metrics = None
-    for path in reversed(scalars):
+    for path in reversed(logs):
         for line in reversed(path.read_text().splitlines()):
-            rec = json.loads(line)
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if not isinstance(rec, dict):
+                continue
             if any(key.endswith('/iou_max') for key in rec):
                 metrics = {key: v for key, v in rec.items() if '/iou' in key}
                 break
         if metrics:
             break
     if metrics is None:
-        raise FileNotFoundError(f'{work_dir}: no {RESULT} and no evaluation in '
-                                '*/vis_data/scalars.json')
-    configs = sorted(work_dir.glob('*.py'))
+        raise FileNotFoundError(f'{work_dir}: no {RESULT} and no evaluation in its logs '
+                                '(*/vis_data/scalars.json, <timestamp>/<timestamp>.json)')
+    configs = sorted(work_dir.glob('*.py'), key=lambda p: p.stat().st_mtime)
     if not configs:
         raise FileNotFoundError(f'{work_dir}: no dumped config (*.py) to read k from')
     return dict(config=str(configs[0]), k=config_k(configs[0]), metrics=metrics,
