@@ -31,6 +31,11 @@ class GaussianLSSNuScenesDataset(NuScenesDataset):
       copies every info key). Samples without boxes get empty arrays for both.
     * Defaults for camera-only use: ``modality`` camera only, ``data_prefix`` with the six
       ``samples/CAM_*`` folders.
+    * ``metainfo['version']`` comes from the info file (``tools/create_data.py`` writes the
+      nuScenes version there) unless the config's ``metainfo`` sets it. mmdet3d keeps its
+      class default 'v1.0-trainval' instead, so ``NuScenesMetric`` (which picks the devkit
+      split from it: 'v1.0-mini' -> mini_val, 'v1.0-trainval' -> val) would look for
+      v1.0-trainval tables in a v1.0-mini (or synthetic) dataset.
 
     Args:
         keep_empty_boxes: keep boxes without points (see above).
@@ -42,9 +47,21 @@ class GaussianLSSNuScenesDataset(NuScenesDataset):
                  **kwargs) -> None:
         self.keep_empty_boxes = bool(keep_empty_boxes)
         self.with_ann_in_test = bool(with_ann_in_test)
+        self._version_from_config = 'version' in (kwargs.get('metainfo') or {})
         kwargs.setdefault('modality', dict(use_camera=True, use_lidar=False))
         kwargs.setdefault('data_prefix', dict(_DEFAULT_PREFIX))
         super().__init__(*args, **kwargs)
+
+    def load_data_list(self) -> list[dict]:
+        # mmengine lets the info file's metainfo fill only keys that are still unset; drop the
+        # class default version so the file's (the real one) wins, and restore it otherwise.
+        default = self._metainfo.get('version')
+        if not self._version_from_config:
+            self._metainfo.pop('version', None)
+        data_list = super().load_data_list()
+        if default is not None:
+            self._metainfo.setdefault('version', default)
+        return data_list
 
     def _filter_with_mask(self, ann_info: dict) -> dict:
         if self.keep_empty_boxes:

@@ -1,0 +1,73 @@
+# nuScenes camera-only 3D detection data (BEVDet-style): six cameras at 256x704, the ten
+# detection classes with velocity, BEV +-51.2 m, evaluation with mmdet3d's NuScenesMetric
+# (devkit NDS/mAP; v1.0-trainval -> 'val', v1.0-mini -> 'mini_val', chosen by the info
+# files' metainfo version). The ten classes are in mmdet3d's order; the CenterHead tasks of
+# the model config follow it.
+dataset_type = 'GaussianLSSNuScenesDataset'
+data_root = 'data/nuscenes/'
+camera_order = ['CAM_FRONT_LEFT', 'CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_BACK_LEFT', 'CAM_BACK',
+                'CAM_BACK_RIGHT']
+class_names = ['car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle',
+               'motorcycle', 'pedestrian', 'traffic_cone', 'barrier']
+image_size = (256, 704)
+point_cloud_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
+backend_args = None
+
+train_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    dict(type='LoadGaussianLSSAnnotations3D'),
+    # BEVDet's image augmentation: scale 0.38-0.55 of 1600x900, random crop keeping the
+    # bottom rows, rotation +-5.4 deg, horizontal flip
+    dict(type='GaussianLSSImageAug', final_size=image_size, resize_lim=(0.38, 0.55),
+         bot_pct_lim=(0.0, 0.0), rot_lim=(-5.4, 5.4), rand_flip=True),
+    # BEV augmentation: rotation +-22.5 deg, scale 0.95-1.05, x/y flips (rotates velocities)
+    dict(type='GaussianLSSBEVAug', rot_range=(-0.3927, 0.3927), scale_ratio_range=(0.95, 1.05),
+         flip_x_prob=0.5, flip_y_prob=0.5),
+    dict(type='ObjectRangeFilter', point_cloud_range=point_cloud_range),
+    dict(type='ObjectNameFilter', classes=class_names),
+    dict(type='PackGaussianLSSInputs', keys=['img', 'gt_bboxes_3d', 'gt_labels_3d']),
+]
+test_pipeline = [
+    dict(type='LoadGaussianLSSMultiViewImages', camera_order=camera_order),
+    # BEVDet's test view: fit the width (1600 -> 704, scale 0.44), keep the bottom 256 rows
+    dict(type='GaussianLSSImageAug', final_size=image_size, resize_lim=None, test_mode=True),
+    dict(type='GaussianLSSBEVAug', test_mode=True),
+    dict(type='PackGaussianLSSInputs', keys=['img']),
+]
+
+metainfo = dict(classes=class_names)
+train_dataloader = dict(
+    batch_size=4,  # x 2 GPUs = the paper's batch 8
+    num_workers=4,
+    persistent_workers=True,
+    sampler=dict(type='DefaultSampler', shuffle=True),
+    dataset=dict(
+        type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_train.pkl',
+        pipeline=train_pipeline, metainfo=metainfo, test_mode=False,
+        # mmdet3d's detection convention: drop boxes without LiDAR/radar points (the devkit
+        # does not evaluate them either)
+        keep_empty_boxes=False, filter_empty_gt=False, box_type_3d='LiDAR',
+        backend_args=backend_args))
+val_dataloader = dict(
+    batch_size=4,
+    num_workers=4,
+    persistent_workers=True,
+    drop_last=False,
+    sampler=dict(type='DefaultSampler', shuffle=False),
+    dataset=dict(
+        type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_val.pkl',
+        pipeline=test_pipeline, metainfo=metainfo, test_mode=True, with_ann_in_test=False,
+        box_type_3d='LiDAR', backend_args=backend_args))
+test_dataloader = val_dataloader
+
+# Every leaf config sets jsonfile_prefix to its default work dir,
+# 'work_dirs/{{fileBasenameNoExtension}}/results', so results_nusc.json lands at
+# <work_dir>/results/pred_instances_3d/results_nusc.json; with --work-dir DIR also pass
+# --cfg-options val_evaluator.jsonfile_prefix=DIR/results test_evaluator.jsonfile_prefix=...
+val_evaluator = dict(
+    type='NuScenesMetric', data_root=data_root, ann_file=data_root + 'nuscenes_infos_val.pkl',
+    metric='bbox', jsonfile_prefix=None, backend_args=backend_args,
+    # the submission's meta block (the devkit's required fields): camera only
+    modality=dict(use_camera=True, use_lidar=False, use_radar=False, use_map=False,
+                  use_external=False))
+test_evaluator = val_evaluator
