@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tool_test_helpers import write_tiny_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -19,10 +20,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # two fresh processes importing the mmdet3d stack: ~2-5 min on 2 busy cores
 def test_two_gloo_ranks_end_with_the_same_weights(tiny_root, tmp_path):
     import torch
-
-    from conftest import write_tiny_config
 
     # 3 training samples, batch 1 per rank, 2 epochs: 2 iterations per epoch and rank
     # (DistributedSampler pads 3 to 4)

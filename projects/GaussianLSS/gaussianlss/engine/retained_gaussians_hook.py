@@ -101,8 +101,6 @@ class GaussianLSSRetainedGaussiansHook(Hook):
                       retained_per_sample=sums[1] / iters,
                       gaussians_per_sample=sums[2] / iters, iterations=int(iters),
                       opacity_threshold=float(getattr(vt, 'opacity_threshold', float('nan'))))
-        runner.message_hub.update_scalar('train/retained_fraction_epoch',
-                                         record['retained_fraction'])
         runner.logger.info(
             f"Epoch {record['epoch']}: the opacity threshold "
             f"{record['opacity_threshold']:g} kept {100 * record['retained_fraction']:.2f} % "
