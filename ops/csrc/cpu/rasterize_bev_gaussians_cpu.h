@@ -19,10 +19,33 @@
 #include <atomic>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 #include <vector>
 
 #include "../rasterize_bev_gaussians.h"
+
+#ifdef GLSS_CPU_PROFILE
+#include <chrono>
+#include <cstdio>
+namespace gaussian_lss { namespace cpu { namespace prof {
+enum { kCheck, kAlloc, kPre, kSort, kCount, kFill, kLists, kTileLoop, kZero, kStore, kState, kReduce, kAll, kN };
+static const char* names[kN] = {"check", "alloc", "prep", "sort", "count", "fill", "lists", "tileloop", "zero", "store", "state", "reduce", "all"};
+inline double acc[kN];
+inline double now() { return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+inline void dump(const char* what) { std::fprintf(stderr, "[prof %s]", what); for (int i = 0; i < kN; ++i) { if (acc[i] > 0) std::fprintf(stderr, " %s=%.3f", names[i], acc[i]); acc[i] = 0; } std::fprintf(stderr, "\n"); }
+struct Scope { int k; double t0; explicit Scope(int k_) : k(k_), t0(now()) {} ~Scope() { acc[k] += now() - t0; } };
+}}}
+#define GLSS_PROF_SCOPE(name, k) ::gaussian_lss::cpu::prof::Scope name(::gaussian_lss::cpu::prof::k)
+#define GLSS_PROF_T(var) const double var = ::gaussian_lss::cpu::prof::now()
+#define GLSS_PROF_ADD(k, t0) (::gaussian_lss::cpu::prof::acc[::gaussian_lss::cpu::prof::k] += ::gaussian_lss::cpu::prof::now() - (t0))
+#define GLSS_PROF_DUMP(w) ::gaussian_lss::cpu::prof::dump(w)
+#else
+#define GLSS_PROF_SCOPE(name, k)
+#define GLSS_PROF_T(var)
+#define GLSS_PROF_ADD(k, t0)
+#define GLSS_PROF_DUMP(w)
+#endif
 
 namespace gaussian_lss {
 namespace cpu {
@@ -42,6 +65,10 @@ struct Splat {
   double slope, h0, h1;
   // Leftmost/rightmost points of that ellipse: dx = -+ex at dy = -+ey_at_ex.
   double ex, ey_at_ex;
+  // The same for columns: on the column with offset dx the ellipse spans dy in
+  // slope_y dx +- sqrt(h0y - h1y dx^2); its lowest/highest points are dy = -+ey at
+  // dx = -+ex_at_ey. ey = inf: no column filter.
+  double slope_y, h0y, h1y, ey, ex_at_ey;
   int32_t c0, c1, r0, r1;  // inclusive pixel box: exact footprint ∩ cut-ellipse box ∩ grid
   int32_t batch;
 };
@@ -149,12 +176,21 @@ inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar
   }
   s.ex = std::numeric_limits<double>::infinity();
   s.ey_at_ex = 0.0;
+  s.ey = std::numeric_limits<double>::infinity();
   if (cdet > 0 && std::isfinite(cdet)) {
     // Extent of the ellipse d^T conic d <= qcut: |dx| <= sqrt(qcut (conic^-1)_xx).
     const double ex = std::sqrt(qcut * s.dC / cdet) * (1.0 + 1e-6) + 1e-6;
     const double ey = std::sqrt(qcut * s.dA / cdet) * (1.0 + 1e-6) + 1e-6;
     s.ex = ex;
     s.ey_at_ex = -s.dB / s.dC * ex;  // where d q / d dy = 0 on the rightmost point
+    s.slope_y = -s.dB / s.dC;
+    s.h0y = qcut / s.dC;
+    s.h1y = cdet / (s.dC * s.dC);
+    s.ey_at_ex = -s.dB / s.dC * ex;
+    s.ex_at_ey = -s.dB / s.dA * ey;  // where d q / d dx = 0 on the highest point
+    if (std::isfinite(s.slope_y) && std::isfinite(s.h0y) && std::isfinite(s.h1y) &&
+        std::isfinite(s.ex_at_ey))
+      s.ey = ey;
     clip_by_interval(mx, -ex, ex, s.c0, s.c1);
     clip_by_interval(my, -ey, ey, s.r0, s.r1);
     if (s.c0 > s.c1 || s.r0 > s.r1) return false;
@@ -177,6 +213,58 @@ inline void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int3
   // Pad for the rounding of this double evaluation (the math above is already widened).
   const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
   clip_by_interval(s.mx, xc - hw - pad, xc + hw + pad, lo, hi);
+}
+
+// Narrows the row range [ra, rb] to the rows that the cut ellipse reaches within columns
+// [ca, cb] (a tile's part of the footprint box): a superset, since the rows are filtered
+// again by row_columns. The ellipse's y-extent over a column slab is attained on the slab's
+// edge columns or at the ellipse's extreme points lying in the slab, so the hull of those is
+// taken, over a slab widened by 1e-3 px and padded by 1e-3 px (far above the rounding of the
+// pixel offsets; the ellipse itself is already widened beyond the 1/255 cut).
+template <typename scalar_t>
+inline void slab_rows(const Splat<scalar_t>& s, int32_t ca, int32_t cb, int32_t& ra,
+                      int32_t& rb) {
+  if (!(s.ey < std::numeric_limits<double>::infinity()) || ra > rb || ca > cb) return;
+  const double mx = s.mx;
+  const double xa = static_cast<double>(ca) + 0.5 - mx - 1e-3;
+  const double xb = static_cast<double>(cb) + 0.5 - mx + 1e-3;
+  double ylo = std::numeric_limits<double>::infinity(), yhi = -ylo;
+  auto edge = [&](double x) {
+    const double h2 = s.h0y - s.h1y * x * x;
+    if (!(h2 >= 0)) return;
+    const double h = std::sqrt(h2), yc = s.slope_y * x;
+    ylo = std::min(ylo, yc - h);
+    yhi = std::max(yhi, yc + h);
+  };
+  edge(xa);
+  edge(xb);
+  auto point = [&](double x, double y) {
+    if (x >= xa && x <= xb) ylo = std::min(ylo, y), yhi = std::max(yhi, y);
+  };
+  point(s.ex_at_ey, s.ey);
+  point(-s.ex_at_ey, -s.ey);
+  point(s.ex, s.ey_at_ex);
+  point(-s.ex, -s.ey_at_ex);
+  if (!(ylo <= yhi)) {
+    rb = ra - 1;
+    return;
+  }
+  const double pad = 1e-3 + 1e-6 * (std::abs(ylo) + std::abs(yhi));
+  clip_by_interval(static_cast<double>(s.my), ylo - pad, yhi + pad, ra, rb);
+}
+
+// Widens [xlo, xhi] (column offsets from the mean) to the span of the cut ellipse on the
+// row with offset dy (nothing when the row misses it), padded like row_columns.
+template <typename scalar_t>
+inline void row_span(const Splat<scalar_t>& s, scalar_t dy, double& xlo, double& xhi) {
+  const double y = dy;
+  const double hw2 = s.h0 - s.h1 * y * y;
+  if (!(hw2 >= 0)) return;
+  const double hw = std::sqrt(hw2);
+  const double xc = s.slope * y;
+  const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
+  xlo = std::min(xlo, xc - hw - pad);
+  xhi = std::max(xhi, xc + hw + pad);
 }
 
 // Tile binning of the preprocessed Gaussians.
@@ -210,22 +298,60 @@ inline void for_each_tile(const Splat<scalar_t>& s, int64_t tiles_x, F&& f) {
     const scalar_t dya = static_cast<scalar_t>(ra) + static_cast<scalar_t>(0.5) - s.my;
     const scalar_t dyb = static_cast<scalar_t>(rb) + static_cast<scalar_t>(0.5) - s.my;
     const double ya = dya, yb = dyb;
-    int32_t lo_a = s.c0, hi_a = s.c1, lo_b = s.c0, hi_b = s.c1;
-    row_columns(s, dya, lo_a, hi_a);
-    row_columns(s, dyb, lo_b, hi_b);
-    int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;
+    int32_t cmin = s.c0, cmax = s.c1;
     const double pad = 1.0;  // generous: the extreme points need not sit on a row centre
     const double yl = -s.ey_at_ex, yr = s.ey_at_ex;
     if ((yl >= ya - pad && yl <= yb + pad) || (yr >= ya - pad && yr <= yb + pad)) {
-      cmin = s.c0;  // an extreme point in the band: the ellipse's full x-range
-      cmax = s.c1;
+      // An extreme point in the band: the ellipse's full x-range.
       clip_by_interval(s.mx, -s.ex, s.ex, cmin, cmax);
     } else {
-      if (lo_a <= hi_a) cmin = std::min(cmin, lo_a), cmax = std::max(cmax, hi_a);
-      if (lo_b <= hi_b) cmin = std::min(cmin, lo_b), cmax = std::max(cmax, hi_b);
+      // The hull of the edge rows' spans, taken before clipping to the box: a span that
+      // lies wholly outside [c0, c1] still bounds the rows between the edges.
+      double xlo = std::numeric_limits<double>::infinity(), xhi = -xlo;
+      row_span(s, dya, xlo, xhi);
+      row_span(s, dyb, xlo, xhi);
+      if (!(xlo <= xhi)) continue;
+      clip_by_interval(s.mx, xlo, xhi, cmin, cmax);
     }
-    if (cmax < 0 || cmin > cmax) continue;
+    if (cmin > cmax) continue;
     for (int32_t tx = cmin / kTile; tx <= cmax / kTile; ++tx) f(ty * tiles_x + tx);
+  }
+}
+
+// A key that orders positive finite opacities descending (IEEE bits of positive numbers
+// increase with the value, and preprocess() keeps only 0 < o < inf).
+inline uint64_t descending_key(float o) {
+  uint32_t u;
+  std::memcpy(&u, &o, sizeof(u));
+  return ~static_cast<uint64_t>(u) & 0xffffffffull;
+}
+inline uint64_t descending_key(double o) {
+  uint64_t u;
+  std::memcpy(&u, &o, sizeof(u));
+  return ~u;
+}
+
+// Stable LSD radix sort of val by key (8-bit digits; digits equal for all elements are
+// skipped), so equal keys keep their relative order.
+inline void radix_sort_by_key(std::vector<uint64_t>& key, std::vector<int64_t>& val) {
+  const size_t n = key.size();
+  if (n < 2) return;
+  uint64_t all_or = 0, all_and = ~0ull;
+  for (uint64_t k : key) all_or |= k, all_and &= k;
+  std::vector<uint64_t> key2(n);
+  std::vector<int64_t> val2(n);
+  for (int shift = 0; shift < 64; shift += 8) {
+    if ((((all_or ^ all_and) >> shift) & 0xff) == 0) continue;  // the same digit everywhere
+    size_t count[257] = {};
+    for (uint64_t k : key) ++count[((k >> shift) & 0xff) + 1];
+    for (int d = 0; d < 256; ++d) count[d + 1] += count[d];
+    for (size_t i = 0; i < n; ++i) {
+      const size_t dst = count[(key[i] >> shift) & 0xff]++;
+      key2[dst] = key[i];
+      val2[dst] = val[i];
+    }
+    key.swap(key2);
+    val.swap(val2);
   }
 }
 
@@ -238,24 +364,26 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   const int64_t per_image = bn.tiles_x * bn.tiles_y;
   bn.num_tiles = B * per_image;
 
+  GLSS_PROF_T(t_sort);
   bn.order.clear();
   for (int64_t i = 0; i < N; ++i)
     if (keep[i]) bn.order.push_back(i);
-  // (batch asc, opacity desc, index asc): a total order, so std::sort is deterministic and
-  // equal to a stable sort on -opacity within each sample.
+  // Order (batch asc, opacity desc, index asc), i.e. a stable sort on -opacity within each
+  // sample: stable LSD radix passes over the opacity key, then over the sample.
   if (sort_by_opacity) {
-    std::sort(bn.order.begin(), bn.order.end(), [&](int64_t a, int64_t b) {
-      const auto& sa = splats[a];
-      const auto& sb = splats[b];
-      if (sa.batch != sb.batch) return sa.batch < sb.batch;
-      if (sa.o != sb.o) return sa.o > sb.o;
-      return a < b;
-    });
-  } else {
-    std::stable_sort(bn.order.begin(), bn.order.end(), [&](int64_t a, int64_t b) {
-      return splats[a].batch < splats[b].batch;
-    });
+    std::vector<uint64_t> key(bn.order.size());
+    for (size_t k = 0; k < bn.order.size(); ++k)
+      key[k] = descending_key(splats[bn.order[k]].o);
+    radix_sort_by_key(key, bn.order);
   }
+  if (B > 1) {
+    std::vector<uint64_t> key(bn.order.size());
+    for (size_t k = 0; k < bn.order.size(); ++k)
+      key[k] = static_cast<uint64_t>(splats[bn.order[k]].batch);
+    radix_sort_by_key(key, bn.order);
+  }
+  GLSS_PROF_ADD(kSort, t_sort);
+  GLSS_PROF_T(t_count);
   const int64_t M = static_cast<int64_t>(bn.order.size());
   std::vector<int64_t> counts(M);
   at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
@@ -270,6 +398,8 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   const int64_t E = bn.entry_begin[M];
   TORCH_CHECK(E < std::numeric_limits<int32_t>::max(),
               "rasterize_bev_gaussians: too many (tile, Gaussian) pairs: ", E);
+  GLSS_PROF_ADD(kCount, t_count);
+  GLSS_PROF_T(t_fill);
   bn.entry_tile.resize(E);
   bn.entry_gauss.resize(E);
   at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
@@ -284,6 +414,8 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
       });
     }
   });
+  GLSS_PROF_ADD(kFill, t_fill);
+  GLSS_PROF_SCOPE(p_lists, kLists);
   bn.tile_begin.assign(bn.num_tiles + 1, 0);
   for (int64_t e = 0; e < E; ++e) ++bn.tile_begin[bn.entry_tile[e] + 1];
   for (int64_t t = 0; t < bn.num_tiles; ++t) bn.tile_begin[t + 1] += bn.tile_begin[t];

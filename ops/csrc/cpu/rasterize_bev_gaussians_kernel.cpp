@@ -25,8 +25,12 @@
 #include "../rasterize_bev_gaussians_checks.h"
 #include "rasterize_bev_gaussians_cpu.h"
 
+
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 #include <immintrin.h>
+#endif
+#ifdef __linux__
+#include <sys/mman.h>
 #endif
 
 namespace gaussian_lss {
@@ -81,47 +85,99 @@ GLSS_AVX512 GLSS_INLINE void transpose16(__m512 r[16]) {
   }
   for (int i = 0; i < 16; ++i) r[i] = t[i];
 }
-// out[ch * HW + ly * W + lx] = acc[(ly * 16 + lx) * C + ch]: 16 x 16 blocks transposed in
-// registers; channels beyond the last multiple of 16 by a 16-lane gather.
-GLSS_AVX512 void store_tile_avx512(const float* acc, int64_t C, float* out,
-                                               int64_t W, int64_t HW, int64_t th) {
+// Band write-out: out[ch * HW + ly * W + tx * 16 + lx] = acc[tx * P * C + (ly * 16 + lx) * C
+// + ch] for the th rows of one band of tiles (out points at channel 0, row y0, column 0).
+// Loops run channel block -> row -> tile, so each channel plane is written as one
+// contiguous, sequential block of th * W floats (full cache lines, few pages at a time);
+// the right-edge tile is written with a lane mask.
+GLSS_AVX512 void store_band_avx512(const float* acc, int64_t C, float* out, int64_t W,
+                                   int64_t HW, int64_t th, int64_t tiles_x) {
   static_assert(kTile == 16, "the AVX-512 transposes assume 16-pixel tile rows");
-  const int64_t C16 = C / 16 * 16;
-  for (int64_t ly = 0; ly < th; ++ly) {
-    const float* src = acc + ly * kTile * C;
-    for (int64_t cb = 0; cb < C16; cb += 16) {
-      __m512 r[16];
-      for (int px = 0; px < 16; ++px) r[px] = _mm512_loadu_ps(src + px * C + cb);
-      transpose16(r);
-      for (int c = 0; c < 16; ++c) _mm512_storeu_ps(out + (cb + c) * HW + ly * W, r[c]);
-    }
-  }
+  const int64_t C16 = C / 16 * 16, tstride = int64_t(kTile) * kTile * C;
+  for (int64_t cb = 0; cb < C16; cb += 16)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const __mmask16 m = static_cast<__mmask16>((1u << tw) - 1u);
+        const float* src = acc + tx * tstride + ly * kTile * C + cb;
+        __m512 r[16];
+        // Lanes past tw of a partial tile are never written (their acc rows are garbage).
+        for (int px = 0; px < 16; ++px) r[px] = _mm512_loadu_ps(src + px * C);
+        transpose16(r);
+        float* dst = out + cb * HW + ly * W + x0;
+        for (int c = 0; c < 16; ++c) _mm512_mask_storeu_ps(dst + c * HW, m, r[c]);
+      }
   const __m512i idx = lane_offsets(C);
   for (int64_t ch = C16; ch < C; ++ch)
     for (int64_t ly = 0; ly < th; ++ly)
-      _mm512_storeu_ps(out + ch * HW + ly * W,
-                       _mm512_i32gather_ps(idx, acc + ly * kTile * C + ch, 4));
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const __mmask16 m = static_cast<__mmask16>((1u << tw) - 1u);
+        _mm512_mask_storeu_ps(
+            out + ch * HW + ly * W + x0, m,
+            _mm512_i32gather_ps(idx, acc + tx * tstride + ly * kTile * C + ch, 4));
+      }
 }
-// G[(ly * 16 + lx) * C + ch] = src[ch * s1 + ly * s2 + lx]   (unit stride along x)
-GLSS_AVX512 void load_tile_avx512(const float* src, int64_t s1, int64_t s2,
-                                              int64_t C, float* G, int64_t th) {
-  const int64_t C16 = C / 16 * 16;
-  for (int64_t ly = 0; ly < th; ++ly) {
-    float* dst = G + ly * kTile * C;
-    for (int64_t cb = 0; cb < C16; cb += 16) {
-      __m512 r[16];
-      for (int c = 0; c < 16; ++c) r[c] = _mm512_loadu_ps(src + (cb + c) * s1 + ly * s2);
-      transpose16(r);
-      for (int px = 0; px < 16; ++px) _mm512_storeu_ps(dst + px * C + cb, r[px]);
-    }
-  }
+// Band gather: G[tx * P * C + (ly * 16 + lx) * C + ch] = src[ch * s1 + ly * s2 + tx * 16 + lx]
+// (unit stride along x) for the tiles with need[tx]; lanes past the grid edge get 0.
+GLSS_AVX512 void load_band_avx512(const float* src, int64_t s1, int64_t s2, int64_t C,
+                                  float* G, int64_t W, int64_t th, int64_t tiles_x,
+                                  const uint8_t* need) {
+  const int64_t C16 = C / 16 * 16, tstride = int64_t(kTile) * kTile * C;
+  for (int64_t cb = 0; cb < C16; cb += 16)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        if (!need[tx]) continue;
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const __mmask16 m = static_cast<__mmask16>((1u << tw) - 1u);
+        __m512 r[16];
+        for (int c = 0; c < 16; ++c)
+          r[c] = _mm512_maskz_loadu_ps(m, src + (cb + c) * s1 + ly * s2 + x0);
+        transpose16(r);
+        float* dst = G + tx * tstride + ly * kTile * C + cb;
+        for (int px = 0; px < 16; ++px) _mm512_storeu_ps(dst + px * C, r[px]);
+      }
   const __m512i idx = lane_offsets(C);
   for (int64_t ch = C16; ch < C; ++ch)
     for (int64_t ly = 0; ly < th; ++ly)
-      _mm512_i32scatter_ps(G + ly * kTile * C + ch, idx,
-                           _mm512_loadu_ps(src + ch * s1 + ly * s2), 4);
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        if (!need[tx]) continue;
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const __mmask16 m = static_cast<__mmask16>((1u << tw) - 1u);
+        _mm512_i32scatter_ps(G + tx * tstride + ly * kTile * C + ch, idx,
+                             _mm512_maskz_loadu_ps(m, src + ch * s1 + ly * s2 + x0), 4);
+      }
 }
 #endif
+
+// Asks for transparent huge pages on a freshly allocated output buffer before its first
+// write: a (C, H, W) output of tens of MB otherwise takes thousands of 4 KiB page faults,
+// which cost more than writing it. Advice only; no effect where THP is off or the memory
+// is already mapped.
+inline void advise_huge_pages(void* ptr, size_t bytes) {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  constexpr uintptr_t kHuge = uintptr_t(1) << 21;
+  if (bytes < 2 * kHuge) return;
+  const uintptr_t a = (reinterpret_cast<uintptr_t>(ptr) + kHuge - 1) & ~(kHuge - 1);
+  const uintptr_t e = (reinterpret_cast<uintptr_t>(ptr) + bytes) & ~(kHuge - 1);
+  if (e > a) madvise(reinterpret_cast<void*>(a), e - a, MADV_HUGEPAGE);
+#else
+  (void)ptr;
+  (void)bytes;
+#endif
+}
+
+// Prefetches the splat and feature row of the list entry `ahead` positions further on (the
+// list order is the traversal order, not memory order, so these loads would miss).
+template <typename scalar_t>
+GLSS_INLINE void prefetch_entry(const Splat<scalar_t>* splats, const scalar_t* feats,
+                                int64_t C, int32_t gi) {
+  const char* sp = reinterpret_cast<const char*>(splats + gi);
+  for (size_t o = 0; o < sizeof(Splat<scalar_t>); o += 64) __builtin_prefetch(sp + o);
+  const char* fp = reinterpret_cast<const char*>(feats + static_cast<int64_t>(gi) * C);
+  for (int64_t o = 0; o < C * static_cast<int64_t>(sizeof(scalar_t)); o += 64)
+    __builtin_prefetch(fp + o);
+}
 
 template <typename T>
 GLSS_INLINE void axpy(T* __restrict y, const T* __restrict x, T a, int64_t n) {
@@ -212,23 +268,27 @@ struct FwdCtx {
   int32_t* n_contrib;
 };
 
+// Per-thread scratch: the pixel-major accumulators of one band of tiles (tiles_x * P * C)
+// and one tile's transmittance / stop / last-position state.
 template <typename scalar_t>
 struct FwdScratch {
   std::vector<scalar_t> acc, T;
   std::vector<uint8_t> done;
   std::vector<int32_t> last;
-  explicit FwdScratch(int64_t C)
-      : acc(kTile * kTile * C), T(kTile * kTile), done(kTile * kTile), last(kTile * kTile) {}
+  FwdScratch(int64_t C, int64_t tiles_x)
+      : acc(tiles_x * kTile * kTile * C), T(kTile * kTile), done(kTile * kTile),
+        last(kTile * kTile) {}
 };
 
+// Composites one tile into its pixel-major accumulator acc (P x C) and writes the tile's
+// final_T and n_contrib; the band driver writes acc out.
 template <typename scalar_t, bool kAlpha, int kIsa>
 GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
-                                   FwdScratch<scalar_t>& sc) {
+                                   scalar_t* __restrict acc, FwdScratch<scalar_t>& sc) {
   const Binning& bn = *ctx.bn;
   const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
   const TileGeom g = tile_geom(bn, tile, H, W);
   constexpr int64_t P = kTile * kTile;
-  scalar_t* __restrict acc = sc.acc.data();
   scalar_t* __restrict T = sc.T.data();
   uint8_t* __restrict done = sc.done.data();
   int32_t* __restrict last = sc.last.data();
@@ -244,18 +304,23 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
   const scalar_t half = static_cast<scalar_t>(0.5);
   int64_t remaining = g.th * g.tw;
   const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
+  GLSS_PROF_T(t_loop);
   for (int64_t k = lb; k < le; ++k) {
     if (kAlpha && remaining == 0) break;
+    if (k + 2 < le)
+      prefetch_entry(ctx.splats, ctx.feats, C, bn.entry_gauss[bn.tile_entries[k + 2]]);
     const int32_t gi = bn.entry_gauss[bn.tile_entries[k]];
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
     const int32_t pos1 = static_cast<int32_t>(k - lb + 1);
-    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
-    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    const int32_t ca = std::max<int32_t>(s.c0, g.x0);
+    const int32_t cb = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+    int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    slab_rows(s, ca, cb, ra, rb);
     for (int32_t r = ra; r <= rb; ++r) {
       const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
-      int32_t lo = std::max<int32_t>(s.c0, g.x0);
-      int32_t hi = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+      int32_t lo = ca, hi = cb;
       row_columns(s, dy, lo, hi);
       const int64_t prow = (r - g.y0) * kTile - g.x0;
       for (int32_t c = lo; c <= hi; ++c) {
@@ -289,28 +354,14 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
     }
   }
 
+  GLSS_PROF_ADD(kTileLoop, t_loop);
+  GLSS_PROF_T(t_zero);
   for (int64_t ly = 0; ly < g.th; ++ly)
     for (int64_t lx = 0; lx < g.tw; ++lx)
       if (last[ly * kTile + lx] == 0)
         std::fill(acc + (ly * kTile + lx) * C, acc + (ly * kTile + lx + 1) * C, scalar_t(0));
-  // Transposed write-out of the tile (every pixel of the tile is written, zeros included).
+  GLSS_PROF_ADD(kZero, t_zero);
   const int64_t HW = H * W;
-  bool stored = false;
-#ifdef GLSS_X86_DISPATCH
-  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
-    if (g.tw == kTile) {
-      store_tile_avx512(acc, C, ctx.out + g.b * C * HW + g.y0 * W + g.x0, W, HW, g.th);
-      stored = true;
-    }
-  }
-#endif
-  if (!stored) {
-    for (int64_t ch = 0; ch < C; ++ch) {
-      scalar_t* __restrict o = ctx.out + (g.b * C + ch) * HW + g.y0 * W + g.x0;
-      for (int64_t ly = 0; ly < g.th; ++ly)
-        for (int64_t lx = 0; lx < g.tw; ++lx) o[ly * W + lx] = acc[(ly * kTile + lx) * C + ch];
-    }
-  }
   for (int64_t ly = 0; ly < g.th; ++ly) {
     const int64_t base = g.b * HW + (g.y0 + ly) * W + g.x0;
     for (int64_t lx = 0; lx < g.tw; ++lx) {
@@ -318,6 +369,40 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
       ctx.n_contrib[base + lx] = last[ly * kTile + lx];
     }
   }
+}
+
+// One band (a row of tiles of one sample): its tiles, then one write-out of the band, so
+// that every channel plane receives one contiguous block (see store_band_avx512).
+template <typename scalar_t, bool kAlpha, int kIsa>
+GLSS_INLINE void forward_band_impl(const FwdCtx<scalar_t>& ctx, int64_t band,
+                                   FwdScratch<scalar_t>& sc) {
+  const Binning& bn = *ctx.bn;
+  const int64_t C = ctx.C, H = ctx.H, W = ctx.W, HW = H * W;
+  constexpr int64_t P = kTile * kTile;
+  const int64_t b = band / bn.tiles_y, y0 = (band % bn.tiles_y) * kTile;
+  const int64_t th = std::min<int64_t>(kTile, H - y0);
+  scalar_t* acc = sc.acc.data();
+  for (int64_t tx = 0; tx < bn.tiles_x; ++tx)
+    forward_tile_impl<scalar_t, kAlpha, kIsa>(ctx, band * bn.tiles_x + tx, acc + tx * P * C, sc);
+  GLSS_PROF_T(t_store);
+  scalar_t* out = ctx.out + b * C * HW + y0 * W;
+#ifdef GLSS_X86_DISPATCH
+  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
+    store_band_avx512(acc, C, out, W, HW, th, bn.tiles_x);
+    GLSS_PROF_ADD(kStore, t_store);
+    return;
+  }
+#endif
+  for (int64_t ch = 0; ch < C; ++ch) {
+    scalar_t* __restrict o = out + ch * HW;
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < bn.tiles_x; ++tx) {
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const scalar_t* __restrict a = acc + tx * P * C + ly * kTile * C + ch;
+        for (int64_t lx = 0; lx < tw; ++lx) o[ly * W + x0 + lx] = a[lx * C];
+      }
+  }
+  GLSS_PROF_ADD(kStore, t_store);
 }
 
 // ------------------------------------------------------------------------------------------
@@ -335,37 +420,37 @@ struct BwdCtx {
   int64_t gs0, gs1, gs2, gs3;  // grad_out strides
   const scalar_t* final_T;
   const int32_t* n_contrib;
-  scalar_t* part_f;   // (E, C)
+  scalar_t* grad_f;   // (N, C) grad_features: written by each Gaussian's first entry
+  scalar_t* part_f;   // (E, C) feature-gradient slots of the other entries
   double* part_s;     // (E, kScalarGrads)
   uint8_t* touched;   // (E,)
 };
 
+// Per-thread scratch for one band of tiles: grad_out pixel-major (tiles_x * P * C) and the
+// per-pixel walk state.
 template <typename scalar_t>
 struct BwdScratch {
-  std::vector<scalar_t> G, T, S, pf;
-  std::vector<int32_t> nc;
-  explicit BwdScratch(int64_t C)
-      : G(kTile * kTile * C), T(kTile * kTile), S(kTile * kTile), pf(C), nc(kTile * kTile) {}
+  std::vector<scalar_t> G, T, S;
+  std::vector<int32_t> nc, kmax;
+  std::vector<uint8_t> need;
+  BwdScratch(int64_t C, int64_t tiles_x)
+      : G(tiles_x * kTile * kTile * C), T(tiles_x * kTile * kTile),
+        S(tiles_x * kTile * kTile), nc(tiles_x * kTile * kTile), kmax(tiles_x),
+        need(tiles_x) {}
 };
 
-template <typename scalar_t, bool kAlpha, int kIsa>
-GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
-                                    BwdScratch<scalar_t>& sc) {
+// Reads the tile's final_T / n_contrib; returns how many list entries the walk must visit
+// (entries past the last composited one of every pixel are marked untouched here).
+template <typename scalar_t>
+GLSS_INLINE int32_t backward_tile_setup(const BwdCtx<scalar_t>& ctx, int64_t tile,
+                                        scalar_t* __restrict T, scalar_t* __restrict S,
+                                        int32_t* __restrict nc) {
   const Binning& bn = *ctx.bn;
-  const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
+  const int64_t H = ctx.H, W = ctx.W, HW = H * W;
   const TileGeom g = tile_geom(bn, tile, H, W);
   const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
-  if (lb == le) return;
-  constexpr int64_t P = kTile * kTile;
-  scalar_t* __restrict G = sc.G.data();
-  scalar_t* __restrict T = sc.T.data();
-  scalar_t* __restrict S = sc.S.data();
-  scalar_t* __restrict pf = sc.pf.data();
-  int32_t* __restrict nc = sc.nc.data();
-  std::fill(nc, nc + P, int32_t(0));
-
+  if (lb == le) return 0;
   int32_t kmax = 0;
-  const int64_t HW = H * W;
   for (int64_t ly = 0; ly < g.th; ++ly) {
     const int64_t base = g.b * HW + (g.y0 + ly) * W + g.x0;
     for (int64_t lx = 0; lx < g.tw; ++lx) {
@@ -376,47 +461,47 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
       kmax = std::max(kmax, nc[p]);
     }
   }
-  for (int64_t k = lb + kmax; k < le; ++k) ctx.touched[bn.tile_entries[k]] = 0;
-  if (kmax == 0) return;
   kmax = std::min<int32_t>(kmax, static_cast<int32_t>(le - lb));
-  // Gather grad_out pixel-major (by strides: it may be expanded or non-contiguous).
-  bool loaded = false;
-#ifdef GLSS_X86_DISPATCH
-  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
-    if (g.tw == kTile && ctx.gs3 == 1) {
-      load_tile_avx512(ctx.grad_out + g.b * ctx.gs0 + g.y0 * ctx.gs2 + g.x0, ctx.gs1, ctx.gs2,
-                       C, G, g.th);
-      loaded = true;
-    }
-  }
-#endif
-  if (!loaded) {
-    for (int64_t ch = 0; ch < C; ++ch) {
-      const scalar_t* __restrict src = ctx.grad_out + g.b * ctx.gs0 + ch * ctx.gs1 +
-                                       g.y0 * ctx.gs2 + g.x0 * ctx.gs3;
-      for (int64_t ly = 0; ly < g.th; ++ly)
-        for (int64_t lx = 0; lx < g.tw; ++lx)
-          G[(ly * kTile + lx) * C + ch] = src[ly * ctx.gs2 + lx * ctx.gs3];
-    }
-  }
+  for (int64_t k = lb + kmax; k < le; ++k) ctx.touched[bn.tile_entries[k]] = 0;
+  return kmax;
+}
 
+// Reverse walk of the first kmax entries of the tile's list over its pixel-major grad_out G.
+// The first entry of a Gaussian (entries of one Gaussian are consecutive) accumulates its
+// feature gradient straight into grad_features[gi] (no other entry writes that row before
+// the reduction); later entries use their private slot in part_f.
+template <typename scalar_t, bool kAlpha, int kIsa>
+GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, int32_t kmax,
+                                    const scalar_t* __restrict G, scalar_t* __restrict T,
+                                    scalar_t* __restrict S, const int32_t* __restrict nc) {
+  const Binning& bn = *ctx.bn;
+  const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
+  const TileGeom g = tile_geom(bn, tile, H, W);
+  const int64_t lb = bn.tile_begin[tile];
   const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
   const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
   const scalar_t half = static_cast<scalar_t>(0.5);
   for (int64_t k = lb + kmax - 1; k >= lb; --k) {
+    if (k - 2 >= lb)
+      prefetch_entry(ctx.splats, ctx.feats, C, bn.entry_gauss[bn.tile_entries[k - 2]]);
     const int32_t e = bn.tile_entries[k];
     const int32_t gi = bn.entry_gauss[e];
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
+    const bool first = e == 0 || bn.entry_gauss[e - 1] != gi;
+    scalar_t* __restrict pf =
+        first ? ctx.grad_f + static_cast<int64_t>(gi) * C : ctx.part_f + static_cast<int64_t>(e) * C;
     const int32_t pos = static_cast<int32_t>(k - lb);
     bool any = false;
     double gmx = 0, gmy = 0, gA = 0, gB = 0, gC = 0, go = 0;
-    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
-    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    const int32_t ca = std::max<int32_t>(s.c0, g.x0);
+    const int32_t cb = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+    int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    slab_rows(s, ca, cb, ra, rb);
     for (int32_t r = ra; r <= rb; ++r) {
       const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
-      int32_t lo = std::max<int32_t>(s.c0, g.x0);
-      int32_t hi = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
+      int32_t lo = ca, hi = cb;
       row_columns(s, dy, lo, hi);
       const int64_t prow = (r - g.y0) * kTile - g.x0;
       for (int32_t c = lo; c <= hi; ++c) {
@@ -460,7 +545,6 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
     }
     ctx.touched[e] = any ? 1 : 0;
     if (any) {
-      std::memcpy(ctx.part_f + static_cast<int64_t>(e) * C, pf, sizeof(scalar_t) * C);
       double* ps = ctx.part_s + static_cast<int64_t>(e) * kScalarGrads;
       ps[0] = gmx;
       ps[1] = gmy;
@@ -472,36 +556,87 @@ GLSS_INLINE void backward_tile_impl(const BwdCtx<scalar_t>& ctx, int64_t tile,
   }
 }
 
+// One band of tiles: per-tile setup, one gather of the band's grad_out (only tiles that
+// have something to walk), then the walks.
+template <typename scalar_t, bool kAlpha, int kIsa>
+GLSS_INLINE void backward_band_impl(const BwdCtx<scalar_t>& ctx, int64_t band,
+                                    BwdScratch<scalar_t>& sc) {
+  const Binning& bn = *ctx.bn;
+  const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
+  constexpr int64_t P = kTile * kTile;
+  const int64_t tiles_x = bn.tiles_x;
+  const int64_t b = band / bn.tiles_y, y0 = (band % bn.tiles_y) * kTile;
+  const int64_t th = std::min<int64_t>(kTile, H - y0);
+  bool any = false;
+  for (int64_t tx = 0; tx < tiles_x; ++tx) {
+    sc.kmax[tx] = backward_tile_setup(ctx, band * tiles_x + tx, sc.T.data() + tx * P,
+                                      sc.S.data() + tx * P, sc.nc.data() + tx * P);
+    sc.need[tx] = sc.kmax[tx] > 0;
+    any = any || sc.need[tx];
+  }
+  if (!any) return;
+  GLSS_PROF_T(t_load);
+  // Gather grad_out pixel-major (by strides: it may be expanded or non-contiguous).
+  scalar_t* G = sc.G.data();
+  const scalar_t* src = ctx.grad_out + b * ctx.gs0 + y0 * ctx.gs2;
+  bool loaded = false;
+#ifdef GLSS_X86_DISPATCH
+  if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
+    if (ctx.gs3 == 1) {
+      load_band_avx512(src, ctx.gs1, ctx.gs2, C, G, W, th, tiles_x, sc.need.data());
+      loaded = true;
+    }
+  }
+#endif
+  if (!loaded) {
+    for (int64_t ch = 0; ch < C; ++ch)
+      for (int64_t ly = 0; ly < th; ++ly)
+        for (int64_t tx = 0; tx < tiles_x; ++tx) {
+          if (!sc.need[tx]) continue;
+          const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+          const scalar_t* __restrict row = src + ch * ctx.gs1 + ly * ctx.gs2 + x0 * ctx.gs3;
+          scalar_t* __restrict dst = G + tx * P * C + ly * kTile * C + ch;
+          for (int64_t lx = 0; lx < tw; ++lx) dst[lx * C] = row[lx * ctx.gs3];
+        }
+  }
+  GLSS_PROF_ADD(kStore, t_load);
+  for (int64_t tx = 0; tx < tiles_x; ++tx)
+    if (sc.need[tx])
+      backward_tile_walk<scalar_t, kAlpha, kIsa>(ctx, band * tiles_x + tx, sc.kmax[tx],
+                                                 G + tx * P * C, sc.T.data() + tx * P,
+                                                 sc.S.data() + tx * P, sc.nc.data() + tx * P);
+}
+
 // ------------------------------------------------------------------------------------------
 // ISA variants of the per-tile functions and the run-time choice between them.
 
 template <typename scalar_t, bool kAlpha>
-void forward_tile_base(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
+void forward_band_base(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
+  forward_band_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
-void backward_tile_base(const BwdCtx<scalar_t>& c, int64_t t, BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
+void backward_band_base(const BwdCtx<scalar_t>& c, int64_t t, BwdScratch<scalar_t>& s) {
+  backward_band_impl<scalar_t, kAlpha, kIsaBase>(c, t, s);
 }
 #ifdef GLSS_X86_DISPATCH
 template <typename scalar_t, bool kAlpha>
-GLSS_AVX2 void forward_tile_avx2(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
+GLSS_AVX2 void forward_band_avx2(const FwdCtx<scalar_t>& c, int64_t t, FwdScratch<scalar_t>& s) {
+  forward_band_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
-GLSS_AVX512 void forward_tile_avx512(const FwdCtx<scalar_t>& c, int64_t t,
+GLSS_AVX512 void forward_band_avx512(const FwdCtx<scalar_t>& c, int64_t t,
                                      FwdScratch<scalar_t>& s) {
-  forward_tile_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
+  forward_band_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
-GLSS_AVX2 void backward_tile_avx2(const BwdCtx<scalar_t>& c, int64_t t,
+GLSS_AVX2 void backward_band_avx2(const BwdCtx<scalar_t>& c, int64_t t,
                                   BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
+  backward_band_impl<scalar_t, kAlpha, kIsaAvx2>(c, t, s);
 }
 template <typename scalar_t, bool kAlpha>
-GLSS_AVX512 void backward_tile_avx512(const BwdCtx<scalar_t>& c, int64_t t,
+GLSS_AVX512 void backward_band_avx512(const BwdCtx<scalar_t>& c, int64_t t,
                                       BwdScratch<scalar_t>& s) {
-  backward_tile_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
+  backward_band_impl<scalar_t, kAlpha, kIsaAvx512>(c, t, s);
 }
 #endif
 
@@ -522,27 +657,27 @@ Isa detect_isa() {
 }
 
 template <typename scalar_t, bool kAlpha>
-auto forward_tile_fn() -> void (*)(const FwdCtx<scalar_t>&, int64_t, FwdScratch<scalar_t>&) {
+auto forward_band_fn() -> void (*)(const FwdCtx<scalar_t>&, int64_t, FwdScratch<scalar_t>&) {
 #ifdef GLSS_X86_DISPATCH
   switch (detect_isa()) {
-    case kIsaAvx512: return &forward_tile_avx512<scalar_t, kAlpha>;
-    case kIsaAvx2: return &forward_tile_avx2<scalar_t, kAlpha>;
+    case kIsaAvx512: return &forward_band_avx512<scalar_t, kAlpha>;
+    case kIsaAvx2: return &forward_band_avx2<scalar_t, kAlpha>;
     default: break;
   }
 #endif
-  return &forward_tile_base<scalar_t, kAlpha>;
+  return &forward_band_base<scalar_t, kAlpha>;
 }
 
 template <typename scalar_t, bool kAlpha>
-auto backward_tile_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch<scalar_t>&) {
+auto backward_band_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch<scalar_t>&) {
 #ifdef GLSS_X86_DISPATCH
   switch (detect_isa()) {
-    case kIsaAvx512: return &backward_tile_avx512<scalar_t, kAlpha>;
-    case kIsaAvx2: return &backward_tile_avx2<scalar_t, kAlpha>;
+    case kIsaAvx512: return &backward_band_avx512<scalar_t, kAlpha>;
+    case kIsaAvx2: return &backward_band_avx2<scalar_t, kAlpha>;
     default: break;
   }
 #endif
-  return &backward_tile_base<scalar_t, kAlpha>;
+  return &backward_band_base<scalar_t, kAlpha>;
 }
 
 // ------------------------------------------------------------------------------------------
@@ -584,10 +719,12 @@ void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& 
   const scalar_t* cv = covs.data_ptr<scalar_t>();
   const scalar_t* op = opacities.data_ptr<scalar_t>();
   const int64_t* bid = batch_ids.data_ptr<int64_t>();
+  GLSS_PROF_T(t_pre);
   at::parallel_for(0, N, 512, [&](int64_t i0, int64_t i1) {
     for (int64_t i = i0; i < i1; ++i)
       keep[i] = preprocess<scalar_t>(m, cv, op, bid, i, H, W, splats[i]) ? 1 : 0;
   });
+  GLSS_PROF_ADD(kPre, t_pre);
   bin_gaussians(splats, keep, B, H, W, alpha, bn);
 }
 
@@ -595,6 +732,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
     const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
     const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
+  GLSS_PROF_T(t_all);
+  GLSS_PROF_T(t_check);
   const bool alpha = parse_blend(blend, kForwardOp);
   check_inputs(kForwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
@@ -609,9 +748,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
             at::zeros({batch_size, height, width}, fopts.dtype(at::kInt))};
   }
   check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
+  GLSS_PROF_ADD(kCheck, t_check);
+  GLSS_PROF_T(t_alloc);
   auto out = at::empty({batch_size, C, height, width}, fopts);
   auto final_T = at::empty({batch_size, height, width}, fopts);
   auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
+  advise_huge_pages(out.data_ptr(), out.nbytes());
+  GLSS_PROF_ADD(kAlloc, t_alloc);
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
     std::vector<Splat<scalar_t>> splats;
     Binning bn;
@@ -626,13 +769,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
                          out.data_ptr<scalar_t>(),
                          final_T.data_ptr<scalar_t>(),
                          n_contrib.data_ptr<int32_t>()};
-    const auto fn = alpha ? forward_tile_fn<scalar_t, true>() : forward_tile_fn<scalar_t, false>();
-    parallel_tiles(bn.num_tiles, [&] {
-      return [&ctx, fn, sc = std::make_shared<FwdScratch<scalar_t>>(C)](int64_t t) {
+    const auto fn = alpha ? forward_band_fn<scalar_t, true>() : forward_band_fn<scalar_t, false>();
+    const int64_t tiles_x = bn.tiles_x;
+    parallel_tiles(bn.num_tiles / tiles_x, [&] {
+      return [&ctx, fn, sc = std::make_shared<FwdScratch<scalar_t>>(C, tiles_x)](int64_t t) {
         fn(ctx, t, *sc);
       };
     });
   });
+  GLSS_PROF_ADD(kAll, t_all);
+  GLSS_PROF_DUMP("fwd");
   return {out, final_T, n_contrib};
 }
 
@@ -641,6 +787,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
     const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
     const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
+  GLSS_PROF_T(t_all);
   const bool alpha = parse_blend(blend, kBackwardOp);
   check_inputs(kBackwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
@@ -656,6 +803,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
   auto grad_means = at::empty({N, 2}, fopts);
   auto grad_covs = at::empty({N, 3}, fopts);
   auto grad_features = at::empty({N, C}, fopts);
+  advise_huge_pages(grad_features.data_ptr(), grad_features.nbytes());
   auto grad_opac = at::empty({N}, fopts);
   if (N == 0) return {grad_means, grad_covs, grad_features, grad_opac};
   check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
@@ -684,17 +832,22 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
                          grad_out.stride(3),
                          final_T.data_ptr<scalar_t>(),
                          n_contrib.data_ptr<int32_t>(),
+                         grad_features.data_ptr<scalar_t>(),
                          part_f.get(),
                          part_s.get(),
                          touched.data()};
     const auto fn =
-        alpha ? backward_tile_fn<scalar_t, true>() : backward_tile_fn<scalar_t, false>();
-    parallel_tiles(bn.num_tiles, [&] {
-      return [&ctx, fn, sc = std::make_shared<BwdScratch<scalar_t>>(C)](int64_t t) {
+        alpha ? backward_band_fn<scalar_t, true>() : backward_band_fn<scalar_t, false>();
+    GLSS_PROF_T(t_bt);
+    const int64_t tiles_x = bn.tiles_x;
+    parallel_tiles(bn.num_tiles / tiles_x, [&] {
+      return [&ctx, fn, sc = std::make_shared<BwdScratch<scalar_t>>(C, tiles_x)](int64_t t) {
         fn(ctx, t, *sc);
       };
     });
 
+    GLSS_PROF_ADD(kTileLoop, t_bt);
+    GLSS_PROF_T(t_red);
     // Fixed-order reduction of the per-entry partials, one Gaussian per iteration.
     std::vector<int64_t> pos_of(N, -1);
     for (int64_t k = 0; k < static_cast<int64_t>(bn.order.size()); ++k) pos_of[bn.order[k]] = k;
@@ -706,13 +859,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
     at::parallel_for(0, N, 64, [&](int64_t i0, int64_t i1) {
       for (int64_t i = i0; i < i1; ++i) {
         scalar_t* gfi = gf + i * C;
-        std::fill(gfi, gfi + C, scalar_t(0));
         double acc[kScalarGrads] = {0, 0, 0, 0, 0, 0};
         const int64_t k = pos_of[i];
+        // The first entry's feature gradient is already in gfi when it was touched.
+        const int64_t e0 = k >= 0 ? bn.entry_begin[k] : 0;
+        if (k < 0 || e0 == bn.entry_begin[k + 1] || !touched[e0])
+          std::fill(gfi, gfi + C, scalar_t(0));
         if (k >= 0) {
-          for (int64_t e = bn.entry_begin[k]; e < bn.entry_begin[k + 1]; ++e) {
+          for (int64_t e = e0; e < bn.entry_begin[k + 1]; ++e) {
             if (!touched[e]) continue;
-            axpy(gfi, part_f.get() + e * C, scalar_t(1), C);
+            if (e != e0) axpy(gfi, part_f.get() + e * C, scalar_t(1), C);
             for (int j = 0; j < kScalarGrads; ++j) acc[j] += part_s[e * kScalarGrads + j];
           }
         }
@@ -736,7 +892,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
                                               gB * sxy * sxx * inv2 - gC * sxx * sxx * inv2);
       }
     });
+    GLSS_PROF_ADD(kReduce, t_red);
   });
+  GLSS_PROF_ADD(kAll, t_all);
+  GLSS_PROF_DUMP("bwd");
   return {grad_means, grad_covs, grad_features, grad_opac};
 }
 

@@ -1,0 +1,181 @@
+"""Tests of the CPU kernel's internal code paths against the PyTorch reference.
+
+The CPU kernel works band by band (a row of 16 x 16 tiles of one sample): it composites
+every tile of the band, writes the band out channel plane by channel plane, and in the
+backward gathers grad_out for the tiles that have something to walk. Per (tile, Gaussian)
+entry it narrows the rows to those the cut ellipse reaches within the tile's columns; a
+Gaussian's first entry writes its feature gradient directly and later entries go through
+per-entry slots; the traversal order comes from stable radix passes (opacity, then sample).
+Each test below is built so that one of these paths is exercised where a mistake would
+show up as a mismatch with the reference.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ops import _extension
+from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
+from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+
+pytestmark = pytest.mark.skipif(not _extension.has_ops(),
+                                reason='ops._C is not built (python setup.py build_ext --inplace)')
+
+
+def elongated_gaussians(n: int, channels: int, height: int, width: int, batch: int,
+                        dtype=torch.float64, seed: int = 0):
+    """Thin Gaussians (sigma 3-12 px along, 0.3-0.7 px across) at random angles: their boxes
+    span several tiles while the ellipse crosses only part of each tile's rows."""
+    g = torch.Generator().manual_seed(seed)
+    means = torch.rand(n, 2, generator=g, dtype=dtype) * torch.tensor(
+        [width + 8.0, height + 8.0], dtype=dtype) - 4.0
+    major = (3.0 + 9.0 * torch.rand(n, generator=g, dtype=dtype)) ** 2
+    minor = (0.3 + 0.4 * torch.rand(n, generator=g, dtype=dtype)) ** 2
+    th = math.pi * torch.rand(n, generator=g, dtype=dtype)
+    c, s = torch.cos(th), torch.sin(th)
+    covs = torch.stack([major * c * c + minor * s * s, (major - minor) * c * s,
+                        major * s * s + minor * c * c], 1)
+    feats = torch.randn(n, channels, generator=g, dtype=dtype)
+    opac = 0.05 + 0.95 * torch.rand(n, generator=g, dtype=dtype)
+    bids = torch.randint(0, batch, (n,), generator=g)
+    return means, covs, feats, opac, bids
+
+
+def assert_grads_match(leaves, ref_leaves, cot, out, ref, rtol, atol):
+    grads = torch.autograd.grad(out, leaves, cot)
+    ref_grads = torch.autograd.grad(ref, ref_leaves, cot.to(ref.dtype))
+    for name, a, r in zip(('means', 'covs', 'features', 'opacities'), grads, ref_grads):
+        assert r.abs().max() > 0, name
+        torch.testing.assert_close(a.to(r.dtype), r, rtol=rtol, atol=atol,
+                                   msg=lambda s: f'{name}: {s}')
+
+
+@pytest.mark.parametrize('blend', ['alpha', 'sum'])
+def test_elongated_gaussians_across_tiles(blend):
+    # 70 x 53: partial tiles on both edges; B = 3. Thin rotated Gaussians cover many tiles,
+    # so the per-tile row narrowing, the first-entry gradient rows and the multi-entry
+    # reduction are all used.
+    B, H, W, C = 3, 53, 70, 6
+    m, c, f, o, b = elongated_gaussians(150, C, H, W, B, seed=1)
+    radius = torch.ceil(3 * torch.sqrt(torch.linalg.eigvalsh(torch.stack(
+        [torch.stack([c[:, 0], c[:, 1]], 1), torch.stack([c[:, 1], c[:, 2]], 1)], 1))[:, 1]))
+    assert (radius > 16).float().mean() > 0.3  # most boxes span several tiles
+    leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    out, final_t, n_contrib = rasterize_bev_gaussians_with_state(*leaves, b, B, H, W, blend)
+    ref, ref_t = reference_forward(m, c, f, o, b, B, H, W, blend)
+    torch.testing.assert_close(out.detach(), ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(final_t, ref_t, rtol=1e-10, atol=1e-12)
+    assert ((n_contrib > 0) == (ref.abs().sum(1) > 0)).all()
+    ref_leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    ref_out = rasterize_bev_gaussians_reference(*ref_leaves, b, B, H, W, blend)
+    cot = torch.randn(out.shape, dtype=out.dtype, generator=torch.Generator().manual_seed(2))
+    assert_grads_match(leaves, ref_leaves, cot, out, ref_out, rtol=1e-8, atol=1e-9)
+
+
+def test_elongated_float32_vectorised_band_paths():
+    # float32, C = 37 (two 16-channel blocks + tail), W = 45 (a 13-column right tile):
+    # the masked band write-out and the masked band gather of grad_out. Tolerances are
+    # float32 ones for conics up to ~11 px^-2 (the thin axis amplifies rounding of d).
+    B, H, W, C = 2, 40, 45, 37
+    m, c, f, o, b = elongated_gaussians(120, C, H, W, B, dtype=torch.float32, seed=3)
+    leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    out = rasterize_bev_gaussians(*leaves, b, B, H, W)
+    ref_leaves = [t.detach().double().requires_grad_() for t in (m, c, f, o)]
+    ref = rasterize_bev_gaussians_reference(*ref_leaves, b, B, H, W)
+    torch.testing.assert_close(out.double(), ref, rtol=1e-4, atol=1e-4)
+    cot = torch.randn(out.shape, generator=torch.Generator().manual_seed(4))
+    assert_grads_match(leaves, ref_leaves, cot, out, ref, rtol=1e-3, atol=1e-3)
+
+
+def test_coarse_grid_long_tile_lists():
+    # Many Gaussians on one band of two tiles (the second 4 columns wide): lists of ~1000
+    # entries, early stops, and a band scheduler with a single unit per sample.
+    B, H, W, C = 2, 9, 20, 5
+    g = torch.Generator().manual_seed(5)
+    n = 1500
+    m = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H])
+    a = 0.5 + 4 * torch.rand(n, generator=g, dtype=torch.float64)
+    covs = torch.stack([a, 0.2 * a * torch.rand(n, generator=g, dtype=torch.float64), a], 1)
+    f = torch.randn(n, C, generator=g, dtype=torch.float64)
+    o = 0.05 + 0.3 * torch.rand(n, generator=g, dtype=torch.float64)
+    b = torch.randint(0, B, (n,), generator=g)
+    leaves = [t.clone().requires_grad_() for t in (m, covs, f, o)]
+    out, final_t, _ = rasterize_bev_gaussians_with_state(*leaves, b, B, H, W)
+    ref, ref_t = reference_forward(m, covs, f, o, b, B, H, W)
+    torch.testing.assert_close(out.detach(), ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(final_t, ref_t, rtol=1e-10, atol=1e-12)
+    assert (final_t < 1e-3).float().mean() > 0.5  # most pixels stopped early
+    ref_leaves = [t.clone().requires_grad_() for t in (m, covs, f, o)]
+    ref_out = rasterize_bev_gaussians_reference(*ref_leaves, b, B, H, W)
+    cot = torch.randn(out.shape, dtype=out.dtype, generator=torch.Generator().manual_seed(6))
+    assert_grads_match(leaves, ref_leaves, cot, out, ref_out, rtol=1e-8, atol=1e-9)
+
+
+@pytest.mark.parametrize('dtype', [torch.float32, torch.float64])
+def test_order_with_equal_and_nearly_equal_opacities_across_samples(dtype):
+    # Opacities in a few exact-tie groups and neighbours one ulp apart, samples interleaved:
+    # the radix passes must give (sample, opacity descending, index) exactly.
+    B, H, W, C = 3, 20, 20, 3
+    g = torch.Generator().manual_seed(7)
+    n = 300
+    m = torch.rand(n, 2, generator=g, dtype=dtype) * 20
+    covs = torch.tensor([4.0, 0.5, 3.0], dtype=dtype).repeat(n, 1)
+    f = torch.randn(n, C, generator=g, dtype=dtype)
+    base = torch.tensor([0.3, 0.6, 0.9], dtype=dtype)[torch.randint(0, 3, (n,), generator=g)]
+    ulp = torch.nextafter(base, torch.ones_like(base)) - base
+    o = base + ulp * torch.randint(0, 3, (n,), generator=g).to(dtype)
+    b = torch.randint(0, B, (n,), generator=g)
+    out, final_t, _ = rasterize_bev_gaussians_with_state(m, covs, f, o, b, B, H, W)
+    ref, ref_t = reference_forward(m.double(), covs.double(), f.double(), o.double(), b, B, H,
+                                   W)
+    tol = 1e-10 if dtype == torch.float64 else 1e-5
+    torch.testing.assert_close(out.double(), ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(final_t.double(), ref_t, rtol=tol, atol=tol)
+
+
+def test_empty_bands_and_tiles():
+    # Sample 0 has Gaussians only in its top-left tile, sample 1 only in its bottom band,
+    # sample 2 none: every other band/tile must come out as zeros, T = 1, n_contrib = 0,
+    # and the backward must skip them without touching the gradients of the others.
+    B, H, W, C = 3, 64, 48, 4
+    g = torch.Generator().manual_seed(8)
+    m0 = 2 + 10 * torch.rand(20, 2, generator=g, dtype=torch.float64)
+    m1 = torch.stack([48 * torch.rand(20, generator=g, dtype=torch.float64),
+                      52 + 10 * torch.rand(20, generator=g, dtype=torch.float64)], 1)
+    m = torch.cat([m0, m1])
+    covs = torch.tensor([1.0, 0.2, 0.8], dtype=torch.float64).repeat(40, 1)
+    f = torch.randn(40, C, generator=g, dtype=torch.float64)
+    o = 0.2 + 0.7 * torch.rand(40, generator=g, dtype=torch.float64)
+    b = torch.cat([torch.zeros(20, dtype=torch.int64), torch.ones(20, dtype=torch.int64)])
+    leaves = [t.clone().requires_grad_() for t in (m, covs, f, o)]
+    out, final_t, n_contrib = rasterize_bev_gaussians_with_state(*leaves, b, B, H, W)
+    assert (out[0, :, 16:] == 0).all() and (out[0, :, :, 16:] == 0).all()
+    assert (out[1, :, :48] == 0).all() and (out[2] == 0).all()
+    assert (final_t[2] == 1).all() and (n_contrib[2] == 0).all()
+    assert (n_contrib[0, 16:] == 0).all() and (n_contrib[1, :48] == 0).all()
+    ref_leaves = [t.clone().requires_grad_() for t in (m, covs, f, o)]
+    ref = rasterize_bev_gaussians_reference(*ref_leaves, b, B, H, W)
+    torch.testing.assert_close(out.detach(), ref.detach(), rtol=1e-10, atol=1e-10)
+    cot = torch.randn(out.shape, dtype=out.dtype, generator=torch.Generator().manual_seed(9))
+    assert_grads_match(leaves, ref_leaves, cot, out, ref, rtol=1e-8, atol=1e-9)
+
+
+def test_band_scheduling_deterministic_across_thread_counts():
+    # Elongated Gaussians (multi-entry gradients) on 3 samples x 4 bands: the same bits for
+    # one and several threads.
+    m, c, f, o, b = elongated_gaussians(200, 20, 64, 50, 3, dtype=torch.float32, seed=10)
+    cot = torch.randn(3, 20, 64, 50, generator=torch.Generator().manual_seed(11))
+    threads = torch.get_num_threads()
+    results = []
+    try:
+        for n in (1, max(3, threads)):
+            torch.set_num_threads(n)
+            leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
+            out = rasterize_bev_gaussians(*leaves, b, 3, 64, 50)
+            results.append([out] + list(torch.autograd.grad(out, leaves, cot)))
+    finally:
+        torch.set_num_threads(threads)
+    for a, r in zip(*results):
+        assert torch.equal(a, r)
