@@ -5,7 +5,7 @@
 # Evaluated with NuScenesMetric (NDS/mAP) and BEVIoUMetric. Needs the nuScenes map expansion
 # in data/nuscenes/maps/expansion/.
 _base_ = './gaussianlss_r50_256x704_bevdet_nus.py'
-data_root = {{_base_.data_root}}
+data_root = 'data/nuscenes/'  # as the base (a base placeholder cannot take part in '+')
 camera_order = {{_base_.camera_order}}
 class_names = {{_base_.class_names}}
 image_size = {{_base_.image_size}}
