@@ -1,9 +1,13 @@
 """BEVFormer-style query detector on the tiny synthetic nuScenes: each view transformer trains
 (forward/backward) and predicts 9-dim LiDAR boxes in range; tools/train.py + tools/test.py
-print the devkit's NDS/mAP and write a valid results_nusc.json."""
+print the devkit's NDS/mAP and write a valid results_nusc.json; the detection configs build.
+
+``tiny_det_root`` (the tiny synthetic set with its info files, made once per session) comes
+from tests/detectors/conftest.py."""
 from __future__ import annotations
 
 import copy
+import glob
 import json
 import pickle
 import sys
@@ -25,23 +29,6 @@ def _registered():
     init_default_scope('mmdet3d')
 
 
-@pytest.fixture(scope='module')
-def query_tiny_root(tmp_path_factory) -> Path:
-    """The tiny synthetic nuScenes (2 scenes x 3 keyframes) with mmdet3d info files."""
-    from projects.GaussianLSS.gaussianlss.datasets.synthetic import generate_synthetic_nuscenes
-
-    root = Path(generate_synthetic_nuscenes(tmp_path_factory.mktemp('syn') / 'nus',
-                                            preset='tiny', seed=0))
-    sys.path.insert(0, str(REPO / 'tools'))
-    try:
-        import create_data
-    finally:
-        sys.path.pop(0)
-    create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
-                      '--max-sweeps', '0'])
-    return root
-
-
 def _options(root: Path, work: Path) -> dict:
     """Config overrides (the --cfg-options of the tools) for the tiny set, in-process loading."""
     r = str(root) + '/'
@@ -54,10 +41,6 @@ def _options(root: Path, work: Path) -> dict:
         opts[f'{ev}.data_root'] = r
         opts[f'{ev}.ann_file'] = r + 'nuscenes_infos_val.pkl'
         opts[f'{ev}.jsonfile_prefix'] = str(work / 'results')
-    # the devkit evaluates the split of this version (mini_val); mmdet3d's NuScenesDataset
-    # would otherwise report its class default 'v1.0-trainval'
-    for split in ('val', 'test'):
-        opts[f'{split}_dataloader.dataset.metainfo.version'] = 'v1.0-mini'
     return opts
 
 
@@ -79,12 +62,12 @@ def _batch(cfg, split: str, n: int) -> dict:
 
 
 @pytest.mark.parametrize('view_transform', VIEW_TRANSFORMS)
-def test_forward_backward_and_predict(query_tiny_root, tmp_path, view_transform):
+def test_forward_backward_and_predict(tiny_det_root, tmp_path, view_transform):
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import LiDARInstance3DBoxes
 
     torch.manual_seed(0)
-    cfg = _cfg(query_tiny_root, tmp_path, view_transform)
+    cfg = _cfg(tiny_det_root, tmp_path, view_transform)
     model = MODELS.build(cfg.model)
     model.init_weights()
     assert type(model).__name__ == 'GaussianLSSBEVFormerDet'
@@ -152,7 +135,7 @@ def test_head_defaults_come_from_the_view_transformer():
 
 
 @pytest.mark.slow
-def test_train_and_test_tools_print_nds_and_write_valid_submission(query_tiny_root, tmp_path,
+def test_train_and_test_tools_print_nds_and_write_valid_submission(tiny_det_root, tmp_path,
                                                                    capfd):
     from nuscenes.eval.common.loaders import load_prediction
     from nuscenes.eval.detection.constants import DETECTION_NAMES
@@ -165,7 +148,7 @@ def test_train_and_test_tools_print_nds_and_write_valid_submission(query_tiny_ro
     finally:
         sys.path.pop(0)
     work = tmp_path / 'work'
-    opts = {**_options(query_tiny_root, work), 'train_cfg.max_epochs': 2,
+    opts = {**_options(tiny_det_root, work), 'train_cfg.max_epochs': 2,
             'train_cfg.val_interval': 2, 'default_hooks.checkpoint.interval': 2,
             'default_hooks.logger.interval': 1, 'param_scheduler.0.end': 2}
     argv_opts = [f'{k}={v}' for k, v in opts.items()]
@@ -194,7 +177,7 @@ def test_train_and_test_tools_print_nds_and_write_valid_submission(query_tiny_ro
     assert result.is_file()
     boxes, meta = load_prediction(str(result), 500, DetectionBox, verbose=False)
     assert meta['use_camera'] and not meta['use_lidar']
-    with open(query_tiny_root / 'nuscenes_infos_val.pkl', 'rb') as f:
+    with open(tiny_det_root / 'nuscenes_infos_val.pkl', 'rb') as f:
         val_tokens = {info['token'] for info in pickle.load(f)['data_list']}
     assert set(boxes.sample_tokens) == val_tokens
     n = 0
@@ -206,3 +189,38 @@ def test_train_and_test_tools_print_nds_and_write_valid_submission(query_tiny_ro
             assert len(box.rotation) == 4 and len(box.velocity) == 2
             assert min(box.size) > 0
     assert n > 0
+
+
+DET_CONFIGS = sorted(glob.glob(str(REPO / 'configs' / 'detection' / '*bevformer*.py'))) + \
+    [str(CONFIG)]
+
+
+@pytest.mark.parametrize('path', DET_CONFIGS, ids=lambda p: Path(p).stem)
+def test_query_detection_configs(path):
+    """Each config builds the query detector (BEV range check), evaluates with NuScenesMetric
+    into its own work dir on the file it tests, and swaps the view transformer with one
+    option."""
+    from mmdet3d.registry import MODELS
+    from mmengine.config import Config
+
+    cfg = Config.fromfile(path)
+    model = MODELS.build(cfg.model)
+    assert type(model).__name__ == 'GaussianLSSBEVFormerDet'
+    assert type(model.bbox_head).__name__ == 'GaussianLSSBEVQueryHead'
+    assert model.bbox_head.bbox_coder.max_num == 300
+    assert list(cfg.train_dataloader.dataset.metainfo.classes) == [
+        'car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle', 'motorcycle',
+        'pedestrian', 'traffic_cone', 'barrier']
+    ev = cfg.test_evaluator
+    assert ev['type'] == 'NuScenesMetric'
+    assert ev['jsonfile_prefix'] == f'work_dirs/{Path(path).stem}/results'
+    assert ev['ann_file'] == cfg.test_dataloader.dataset.data_root + \
+        cfg.test_dataloader.dataset.ann_file
+    if 'quickstart' not in path:
+        head = model.bbox_head
+        assert (head.num_query, head.num_layers, head.embed_dims) == (900, 6, 256)
+        assert head.bbox_coder.score_threshold == 0.05
+    other = ('LSSBaselineTransform' if type(model.view_transform).__name__ ==
+             'GaussianLSSTransform' else 'GaussianLSSTransform')
+    cfg.merge_from_dict({'model.view_transform.type': other})
+    assert type(MODELS.build(cfg.model).view_transform).__name__ == other
