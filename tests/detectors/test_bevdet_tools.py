@@ -35,8 +35,8 @@ def _options(root: Path, results: Path) -> list[str]:
 
 
 @pytest.mark.slow  # ~3-4 min on 2 busy cores (two runner set-ups, numba JIT, devkit eval)
-def test_train_then_test_prints_nds_and_writes_valid_submission(tiny_det_root, tmp_path,
-                                                                 capsys):
+def test_train_then_test_prints_nds_and_writes_valid_submission(
+        tiny_det_root, tmp_path, capsys):
     from nuscenes.eval.common.loaders import load_prediction
     from nuscenes.eval.detection.data_classes import DetectionBox
 
@@ -51,7 +51,7 @@ def test_train_then_test_prints_nds_and_writes_valid_submission(tiny_det_root, t
     runner = train_tool.main([str(CONFIG), '--work-dir', str(work), '--cfg-options',
                               *_options(tiny_det_root, results)])
     losses = runner.message_hub.get_scalar('train/loss').data[0]
-    assert len(losses) == 4 and all(l == l for l in losses)  # 4 iterations, no NaN
+    assert len(losses) == 4 and all(v == v for v in losses)  # 4 iterations, no NaN
     ckpt = work / 'epoch_2.pth'
     assert ckpt.is_file()
     capsys.readouterr()

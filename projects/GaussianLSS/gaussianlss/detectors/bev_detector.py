@@ -170,7 +170,8 @@ class GaussianLSSBEVDet(Base3DDetector):
         bev_backbone: BEV encoder config (e.g. mmdet3d ``SECOND``) or None.
         bev_neck: BEV neck config (e.g. mmdet3d ``SECONDFPN``) or None; needs ``bev_backbone``.
         seg_decoder: BEV decoder of the optional segmentation branch
-            (``GaussianLSSUNetDecoder``) or None (the head reads the view transformer's BEV).
+            (``GaussianLSSUNetDecoder``) or None (``seg_head`` then reads the view
+            transformer's BEV directly).
         seg_head: optional ``GaussianLSSBEVSegHead`` config for joint detection + BEV/map
             segmentation; it reads the view transformer's BEV (through ``seg_decoder``).
         data_preprocessor: ``Det3DDataPreprocessor`` config.
