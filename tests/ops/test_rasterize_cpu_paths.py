@@ -179,3 +179,37 @@ def test_band_scheduling_deterministic_across_thread_counts():
         torch.set_num_threads(threads)
     for a, r in zip(*results):
         assert torch.equal(a, r)
+
+
+def test_backward_reuses_forward_preparation_only_for_identical_inputs():
+    # The CPU forward keeps its last few preparations (preprocessing + binning) keyed by the
+    # bytes of means/covs/opacities/batch_ids and the sizes; the backward reuses one on an
+    # exact match. Hit, miss (evicted) and an input changed in place at the same address
+    # must all give the gradients of a fresh computation.
+    op = torch.ops.gaussian_lss
+    B, H, W, C = 2, 40, 40, 8
+    m, c, f, o, b = elongated_gaussians(150, C, H, W, B, dtype=torch.float32, seed=12)
+    cot = torch.randn(B, C, H, W, generator=torch.Generator().manual_seed(13))
+
+    def evict():
+        for k in range(5):
+            op.rasterize_bev_gaussians_forward(m + 0.25 * (k + 1), c, f, o, b, B, H, W, 'alpha')
+
+    _, t, n = op.rasterize_bev_gaussians_forward(m, c, f, o, b, B, H, W, 'alpha')
+    hit = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha')
+    evict()
+    miss = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha')
+    for a, r in zip(hit, miss):
+        assert torch.equal(a, r)
+
+    moved = m + torch.tensor([3.0, -2.0])
+    _, t2, n2 = op.rasterize_bev_gaussians_forward(moved, c, f, o, b, B, H, W, 'alpha')
+    truth = op.rasterize_bev_gaussians_backward(cot, moved, c, f, o, b, t2, n2, B, H, W, 'alpha')
+    evict()
+    x = m.clone()
+    op.rasterize_bev_gaussians_forward(x, c, f, o, b, B, H, W, 'alpha')  # caches x's bytes
+    x.copy_(moved)  # same storage, new content
+    got = op.rasterize_bev_gaussians_backward(cot, x, c, f, o, b, t2, n2, B, H, W, 'alpha')
+    for a, r in zip(got, truth):
+        assert torch.equal(a, r)
+    assert not torch.equal(got[0], hit[0])

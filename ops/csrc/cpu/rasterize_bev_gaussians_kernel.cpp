@@ -19,6 +19,7 @@
 
 #include <cstring>
 #include <memory>
+#include <mutex>
 #include <type_traits>
 #include <string>
 
@@ -728,6 +729,90 @@ void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& 
   bin_gaussians(splats, keep, B, H, W, alpha, bn);
 }
 
+// Preprocessed Gaussians and their binning: a pure function of means, covs, opacities,
+// batch_ids, (B, H, W) and the blend mode.
+template <typename scalar_t>
+struct Prepared {
+  std::vector<Splat<scalar_t>> splats;
+  Binning bn;
+};
+
+// The forward keeps its last few preparations, each with a byte copy of the inputs it is a
+// function of; the backward reuses one when its inputs are byte-identical (as they are when
+// it is called through autograd) instead of redoing the preprocessing, sort and binning
+// (2-5 ms at N = 10k). A byte comparison, not pointers or version counters, so a hit is
+// always the preparation of exactly these inputs.
+class PrepCache {
+ public:
+  static constexpr size_t kEntries = 4;  // e.g. the three BEV scales of one step
+  std::shared_ptr<const void> find(const std::vector<uint8_t>& key) {
+    std::lock_guard<std::mutex> lock(mu_);
+    for (size_t i = 0; i < entries_.size(); ++i) {
+      if (entries_[i].key != key) continue;
+      std::shared_ptr<const void> value = entries_[i].value;
+      std::rotate(entries_.begin(), entries_.begin() + i, entries_.begin() + i + 1);
+      return value;
+    }
+    return nullptr;
+  }
+  void insert(std::vector<uint8_t> key, std::shared_ptr<const void> value,
+              at::ScalarType dtype) {
+    std::lock_guard<std::mutex> lock(mu_);
+    entries_.insert(entries_.begin(), Entry{std::move(key), std::move(value), dtype});
+    if (entries_.size() > kEntries) {
+      Entry& old = entries_.back();
+      // Keep the evicted preparation's buffers for the next forward when nobody else holds
+      // it: fresh multi-MB vectors would page-fault on every call.
+      if (old.value.use_count() == 1) {
+        spare_ = std::const_pointer_cast<void>(old.value);
+        spare_dtype_ = old.dtype;
+      }
+      entries_.pop_back();
+    }
+  }
+  // A recycled preparation of this dtype (its contents are to be overwritten), or null.
+  std::shared_ptr<void> take_spare(at::ScalarType dtype) {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (!spare_ || spare_dtype_ != dtype) return nullptr;
+    return std::move(spare_);
+  }
+
+ private:
+  struct Entry {
+    std::vector<uint8_t> key;
+    std::shared_ptr<const void> value;
+    at::ScalarType dtype;
+  };
+  std::mutex mu_;
+  std::vector<Entry> entries_;  // most recently used first
+  std::shared_ptr<void> spare_;
+  at::ScalarType spare_dtype_ = at::kFloat;
+};
+
+PrepCache& prep_cache() {
+  static PrepCache cache;
+  return cache;
+}
+
+// (dtype, N, B, H, W, blend) followed by the bytes of the contiguous inputs.
+std::vector<uint8_t> prep_key(const at::Tensor& means, const at::Tensor& covs,
+                              const at::Tensor& opacities, const at::Tensor& batch_ids,
+                              int64_t B, int64_t H, int64_t W, bool alpha) {
+  const int64_t head[6] = {static_cast<int64_t>(means.scalar_type()), means.size(0), B, H, W,
+                           alpha ? 1 : 0};
+  const at::Tensor* parts[4] = {&means, &covs, &opacities, &batch_ids};
+  size_t bytes = sizeof(head);
+  for (const at::Tensor* t : parts) bytes += t->nbytes();
+  std::vector<uint8_t> key(bytes);
+  std::memcpy(key.data(), head, sizeof(head));
+  size_t at = sizeof(head);
+  for (const at::Tensor* t : parts) {
+    if (t->nbytes() > 0) std::memcpy(key.data() + at, t->data_ptr(), t->nbytes());
+    at += t->nbytes();
+  }
+  return key;
+}
+
 std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
     const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
     const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
@@ -756,10 +841,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
   advise_huge_pages(out.data_ptr(), out.nbytes());
   GLSS_PROF_ADD(kAlloc, t_alloc);
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
-    std::vector<Splat<scalar_t>> splats;
-    Binning bn;
+    const auto dtype = features.scalar_type();
+    auto prep = std::static_pointer_cast<Prepared<scalar_t>>(prep_cache().take_spare(dtype));
+    if (!prep) prep = std::make_shared<Prepared<scalar_t>>();
     prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
-                      splats, bn);
+                      prep->splats, prep->bn);
+    prep_cache().insert(
+        prep_key(means, covs, opacities, batch_ids, batch_size, height, width, alpha), prep,
+        dtype);
+    const std::vector<Splat<scalar_t>>& splats = prep->splats;
+    const Binning& bn = prep->bn;
     FwdCtx<scalar_t> ctx{splats.data(),
                          &bn,
                          features.data_ptr<scalar_t>(),
@@ -809,10 +900,18 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
   check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
 
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_backward_cpu", [&] {
-    std::vector<Splat<scalar_t>> splats;
-    Binning bn;
-    prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
-                      splats, bn);
+    GLSS_PROF_T(t_find);
+    auto prep = std::static_pointer_cast<const Prepared<scalar_t>>(prep_cache().find(
+        prep_key(means, covs, opacities, batch_ids, batch_size, height, width, alpha)));
+    GLSS_PROF_ADD(kCheck, t_find);
+    if (!prep) {
+      auto fresh = std::make_shared<Prepared<scalar_t>>();
+      prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
+                        fresh->splats, fresh->bn);
+      prep = fresh;
+    }
+    const std::vector<Splat<scalar_t>>& splats = prep->splats;
+    const Binning& bn = prep->bn;
     const int64_t E = static_cast<int64_t>(bn.entry_gauss.size());
     // Left uninitialised: only touched entries are written and read (no E x C memset, and
     // pages of never-touched entries are never faulted in).
