@@ -15,7 +15,8 @@ then ``predict`` runs ``W`` warm-up and ``I`` timed iterations:
   ``torch.cuda.synchronize()`` before and after on CUDA;
 * **per-submodule time**: a second pass of ``I`` iterations with forward pre/post hooks on the
   stages that exist on the model (``img_backbone``, ``img_neck``, ``view_transform``,
-  ``bev_decoder``/``bev_encoder``, ``bev_head``/``bbox_head``/``pts_bbox_head``), each
+  ``bev_decoder``/``bev_encoder``/``bev_backbone``, ``bev_neck``,
+  ``bev_head``/``bbox_head``/``pts_bbox_head``, ``seg_decoder``, ``seg_head``), each
   synchronised on CUDA; reported as median ms per sample, with ``other`` = the hooked
   pass's total minus the stages (data-sample handling, post-processing);
 * **peak memory**: on CUDA the allocator's ``max_memory_allocated`` over the timed loops; on
@@ -43,8 +44,11 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT / 'tools' / 'analysis'))
 import tool_utils  # noqa: E402
 
-STAGES = (('img_backbone',), ('img_neck',), ('view_transform',), ('bev_decoder', 'bev_encoder'),
-          ('bev_head', 'bbox_head', 'pts_bbox_head'))
+# one row per group: the first attribute of the group that the model has (and is not None);
+# segmentors have bev_decoder + bev_head, the detectors bev_backbone + bev_neck + bbox_head
+STAGES = (('img_backbone',), ('img_neck',), ('view_transform',),
+          ('bev_decoder', 'bev_encoder', 'bev_backbone'), ('bev_neck',),
+          ('bev_head', 'bbox_head', 'pts_bbox_head'), ('seg_decoder',), ('seg_head',))
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

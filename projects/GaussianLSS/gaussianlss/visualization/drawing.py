@@ -183,7 +183,8 @@ def gaussian_ellipse_panel(base: np.ndarray, grid_shape: tuple[int, int], means:
                            color: tuple[int, int, int] = (0, 255, 0)) -> np.ndarray:
     r"""Draw splatted BEV Gaussians as ellipses on a BEV picture.
 
-    The ``max_num`` most opaque Gaussians are drawn as their ``nsigma`` ellipses
+    Of the Gaussians centred on the grid, the ``max_num`` most opaque are drawn as their
+    ``nsigma`` ellipses
     ``(x - \mu)^T \Sigma^{-1} (x - \mu) = n_\sigma^2``, with line brightness following the
     opacity.
 
@@ -206,9 +207,11 @@ def gaussian_ellipse_panel(base: np.ndarray, grid_shape: tuple[int, int], means:
     if len(means) != len(covs):
         raise ValueError(f'means {means.shape} and covs {covs.shape} must have the same K')
     op = np.ones(len(means)) if opacity is None else np.asarray(opacity, np.float64).ravel()
-    ok = np.isfinite(means).all(1) & np.isfinite(covs).all(1) & np.isfinite(op)
-    order = np.flatnonzero(ok)[np.argsort(-op[ok], kind='stable')][:max_num]
     h, w = grid_shape
+    # only Gaussians centred on the grid (far-away ones pile up on its border)
+    ok = np.isfinite(means).all(1) & np.isfinite(covs).all(1) & np.isfinite(op)
+    ok &= (means[:, 0] >= 0) & (means[:, 0] < w) & (means[:, 1] >= 0) & (means[:, 1] < h)
+    order = np.flatnonzero(ok)[np.argsort(-op[ok], kind='stable')][:max_num]
     sy, sx = out.shape[0] / h, out.shape[1] / w
     axes, angle = _ellipse_axes(covs[order], nsigma)
     for k, i in enumerate(order):

@@ -153,8 +153,9 @@ def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
     Row 1: the cameras (front row FL F FR, back row BL B BR), low-opacity regions tinted
     magenta; per predicted group the prediction (red outline: ground truth) and the ground
     truth. Row 2: the depth standard deviation per feature pixel (same tiling as the cameras,
-    inferno colours up to the printed ``max``) and, with ``draw_ellipses``, the splatted
-    Gaussians as 1-sigma ellipses over the prediction.
+    inferno colours; brightest = the standard deviation of a uniform distribution over the
+    depth range) and, with ``draw_ellipses``, the most opaque splatted Gaussians centred on
+    the grid as 1-sigma ellipses over the prediction (title: drawn / all retained).
 
     Args:
         vis: one element of :func:`predict_for_visualization`.
@@ -207,8 +208,10 @@ def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
         base = (bev_panel(vis['pred'][0], None, size) * 0.6).astype(np.uint8)
         panel = gaussian_ellipse_panel(base, g['grid'], g['means'], g['covs'], g['opacity'],
                                        max_num=max_ellipses)
-        row2.append(titled(panel, f'{min(len(g["means"]), max_ellipses)}/{len(g["means"])} '
-                                  'Gaussians, 1 sigma'))
+        gh, gw = g['grid']
+        m = g['means']
+        on_grid = int(((m[:, 0] >= 0) & (m[:, 0] < gw) & (m[:, 1] >= 0) & (m[:, 1] < gh)).sum())
+        row2.append(titled(panel, f'{min(on_grid, max_ellipses)}/{len(m)} Gaussians'))
     if row2:
         rows.append(hstack_panels(row2))
     return vstack_panels(rows)
