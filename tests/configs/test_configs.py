@@ -44,17 +44,29 @@ def test_config_loads_and_builds(path):
     assert [64 // f.shape[-1] for f in feats[:2]] == [8, 16]  # strides 8 and 16
     vt = MODELS.build(m.view_transform)
     assert vt.in_channels == m.img_neck.out_channels
-    dec = MODELS.build(m.bev_decoder)
-    head = MODELS.build(m.bev_head)
-    assert dec.in_channels == vt.out_channels
-    assert neck is not None and head is not None
+    if 'bev_decoder' in m:  # segmentor
+        dec = MODELS.build(m.bev_decoder)
+        head = MODELS.build(m.bev_head)
+        assert dec.in_channels == vt.out_channels
+        assert neck is not None and head is not None
+    else:  # detector: the whole model, with the shared backbone swapped in after the build
+        det = copy.deepcopy(m)
+        det.img_backbone = dict(type='GaussianLSSTimmBackbone', model_name='regnetx_002',
+                                out_indices=(2, 3))
+        model = MODELS.build(det)
+        assert model.view_transform.out_channels == vt.out_channels
+        assert hasattr(model, 'pts_bbox_head') or hasattr(model, 'bbox_head')
     # image size of the model and the pipelines agree
     final = [t.final_size for t in cfg.train_dataloader.dataset.pipeline
              if t.type == 'GaussianLSSImageAug']
     assert tuple(final[0]) == tuple(m.view_transform.image_size)
     grid = [t for t in cfg.val_dataloader.dataset.pipeline if t.type == 'GaussianLSSBEVTargets']
-    assert tuple(grid[0].bev_range) == tuple(m.view_transform.bev_range)
-    METRICS.build(cfg.val_evaluator)
+    assert grid or 'bev_decoder' not in m, 'a segmentation config needs GaussianLSSBEVTargets'
+    for t in grid:
+        assert tuple(t.bev_range) == tuple(m.view_transform.bev_range)
+    evaluators = cfg.val_evaluator if isinstance(cfg.val_evaluator, list) else [cfg.val_evaluator]
+    for evaluator in evaluators:
+        METRICS.build(evaluator)
 
 
 def _camera_metas(n: int, image_size: tuple[int, int]) -> dict:
