@@ -20,7 +20,7 @@ then ``predict`` runs ``W`` warm-up and ``I`` timed iterations:
   synchronised on CUDA; reported as median ms per sample, with ``other`` = the hooked
   pass's total minus the stages (data-sample handling, post-processing);
 * **peak memory**: on CUDA the allocator's ``max_memory_allocated`` over the timed loops; on
-  CPU the process's peak resident set (``ru_maxrss``), which includes Python, the libraries
+  CPU the process's peak resident set (``VmHWM``), which includes Python, the libraries
   and the weights, and also the RSS just before inference.
 
 With ``--compare`` each config runs in its own child process (so peak memory is its own) and
@@ -140,16 +140,28 @@ def dataset_batch(cfg, model, batch_size: int) -> dict:
 
 
 # ---------------------------------------------------------------------------------- timing
-def _rss_mib() -> float:
-    """Current resident set size of this process, MiB (Linux /proc; 0 elsewhere)."""
+def _proc_status_mib(key: str) -> float | None:
+    """A ``/proc/self/status`` memory field (``VmRSS``, ``VmHWM``) in MiB; None off Linux."""
     try:
         with open('/proc/self/status') as f:
             for line in f:
-                if line.startswith('VmRSS:'):
+                if line.startswith(key + ':'):
                     return int(line.split()[1]) / 1024
     except OSError:
         pass
-    return 0.0
+    return None
+
+
+def _rss_mib() -> float:
+    """Current resident set size of this process, MiB (0 where /proc is missing)."""
+    return _proc_status_mib('VmRSS') or 0.0
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident set size of this process, MiB: ``VmHWM`` (the same counters as
+    ``VmRSS``), else ``ru_maxrss`` (KiB on Linux)."""
+    hwm = _proc_status_mib('VmHWM')
+    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def present_stages(model) -> list[tuple[str, Any]]:
@@ -239,9 +251,7 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
         result.update(memory_kind='cuda_max_memory_allocated',
                       peak_memory_mib=torch.cuda.max_memory_allocated(device) / 2 ** 20)
     else:
-        # ru_maxrss is in KiB on Linux
-        result.update(memory_kind='process_peak_rss',
-                      peak_memory_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        result.update(memory_kind='process_peak_rss', peak_memory_mib=_peak_rss_mib(),
                       rss_before_inference_mib=rss_before)
     vt = getattr(model, 'view_transform', None)
     aux = getattr(vt, 'last_aux', None) or {}
