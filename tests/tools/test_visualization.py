@@ -118,3 +118,19 @@ def test_browse_dataset_draws_targets_and_boxes(tiny_cfg, tmp_path):
     with pytest.raises(IndexError, match='outside'):
         _tool('browse_dataset').main([str(tiny_cfg), '--indices', '99', '--out-dir',
                                       str(tmp_path)])
+
+
+def test_quickstart_picture_uses_the_shared_drawing(tiny_cfg, random_checkpoint, tmp_path):
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(REPO / 'tools' / 'analysis'))
+    try:
+        import tool_utils
+    finally:
+        sys.path.remove(str(REPO / 'tools' / 'analysis'))
+    cfg = tool_utils.load_config(tiny_cfg)
+    model = tool_utils.build_model(cfg, str(random_checkpoint))
+    runner = SimpleNamespace(model=model, test_dataloader=tool_utils.build_loader(cfg, 'test'))
+    _tool('quickstart').save_picture(runner, tmp_path / 'quickstart.png')
+    img = _read(tmp_path / 'quickstart.png')
+    assert img.shape[1] > 3 * 256 and img.shape[0] > 2 * 96 and img.std() > 10

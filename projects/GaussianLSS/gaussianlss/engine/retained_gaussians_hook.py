@@ -105,7 +105,8 @@ class GaussianLSSRetainedGaussiansHook(Hook):
             f"Epoch {record['epoch']}: the opacity threshold "
             f"{record['opacity_threshold']:g} kept {100 * record['retained_fraction']:.2f} % "
             f"of the Gaussians ({record['retained_per_sample']:.0f} of "
-            f"{record['gaussians_per_sample']:.0f} per sample, mean of {int(iters)} iterations over all ranks)")
+            f"{record['gaussians_per_sample']:.0f} per sample, mean of {int(iters)} "
+            'iterations over all ranks)')
         if is_main_process():
             with open(self.out_path(runner), 'a') as f:
                 f.write(json.dumps(record) + '\n')

@@ -57,7 +57,8 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     Returns:
         One dict per sample: ``cams`` (N BGR uint8 images), ``pred`` and ``gt`` (G, H, W)
         numpy, ``groups`` (G names of ``pred``), ``opacity`` (N, fH, fW) or None,
-        ``opacity_threshold`` (float or None), ``depth_range`` (metres or None), ``depth_std`` (N, fH, fW) metres or None,
+        ``opacity_threshold`` (float or None), ``depth_range`` (metres or None),
+        ``depth_std`` (N, fH, fW) metres or None,
         ``gaussians`` (dict ``means`` (K, 2), ``covs`` (K, 3) in finest-grid pixel units,
         ``opacity`` (K,), ``grid`` (H, W)) or None, ``metainfo`` and ``sample`` (the data
         sample with ``pred_bev``).
@@ -264,8 +265,8 @@ def data_sample_figure(results: dict, cam_cols: int = 3, bev_size: int | None = 
     bev_range = results.get('bev_range')
     footprints = box_bev_corners(boxes.tensor.numpy()) if n_boxes else np.zeros((0, 4, 2))
     maps = []
-    for key, names_key in (('gt_bev_seg', 'bev_target_groups'), ('gt_bev_map',
-                                                                  'bev_map_layers')):
+    for key, names_key in (('gt_bev_seg', 'bev_target_groups'),
+                           ('gt_bev_map', 'bev_map_layers')):
         if key in results:
             for name, m in zip(results.get(names_key, []), np.asarray(results[key])):
                 maps.append((name, m))
