@@ -17,6 +17,7 @@ bandwidth floor and our time / floor.
 Usage (from the repo root):
     PYTHONPATH=. python tools/benchmarks/benchmark_rasterize.py [--device cuda]
         [--out results.md | results.json] [--repeats 20] [--no-reference] [--threads 1]
+        [--timer thread]   # with --threads 1: min CPU time of the thread, not wall time
 """
 from __future__ import annotations
 
@@ -152,20 +153,26 @@ def lss_pool(depth: torch.Tensor, flat: torch.Tensor, feats: torch.Tensor, grid:
     return out[:-1].T.reshape(feats.shape[1], grid, grid)[None]
 
 
+TIMER = 'wall'  # set by main(): 'wall' (median wall time) or 'thread' (min thread CPU time)
+
+
 def timed(fn, device: torch.device, repeats: int, warmup: int) -> float:
-    """Median wall time of fn() in ms (synchronised on CUDA)."""
+    """Time of fn() in ms: the median wall time (synchronised on CUDA), or with
+    ``--timer thread`` the minimum CPU time of the calling thread (CPU, one intra-op thread:
+    insensitive to other processes on a shared machine, which wall time is not)."""
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
         if device.type == 'cuda':
             torch.cuda.synchronize(device)
-        t0 = time.perf_counter()
+        t0 = time.thread_time() if TIMER == 'thread' else time.perf_counter()
         fn()
         if device.type == 'cuda':
             torch.cuda.synchronize(device)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+        t1 = time.thread_time() if TIMER == 'thread' else time.perf_counter()
+        times.append((t1 - t0) * 1e3)
+    return min(times) if TIMER == 'thread' else statistics.median(times)
 
 
 def bandwidth_gbs(device: torch.device) -> float:
@@ -272,7 +279,15 @@ def main(argv=None) -> int:
     ap.add_argument('--out', help='write the table as .md or .json')
     ap.add_argument('--threads', type=int, default=0,
                     help='intra-op threads (torch.set_num_threads); 0 keeps the default')
+    ap.add_argument('--timer', choices=('wall', 'thread'), default='wall',
+                    help='wall: median wall time; thread: min CPU time of this thread (CPU '
+                         'only, needs --threads 1; robust on a shared machine)')
     args = ap.parse_args(argv)
+    global TIMER
+    TIMER = args.timer
+    if args.timer == 'thread' and (args.device != 'cpu' or args.threads != 1):
+        ap.error('--timer thread needs --device cpu and --threads 1 (it counts the CPU time '
+                 'of the calling thread only)')
     device = torch.device(args.device)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -291,9 +306,10 @@ def main(argv=None) -> int:
     for r in rows:
         r['fwd_x_floor'] = r['fwd_ms'] / r['fwd_floor_ms']
         r['bwd_x_floor'] = r['bwd_ms'] / r['bwd_floor_ms']
+    stat = 'min thread CPU time' if args.timer == 'thread' else 'median wall time'
     header = (f'device: {device} ({machine}); torch {torch.__version__}; copy bandwidth '
               f'{bw:.1f} GB/s; N = {6 * FEAT_H * FEAT_W}, C = {args.channels}, B = 1; rig: '
-              f'{source}; median of {args.repeats} (reference: {max(1, args.repeats // 10)})')
+              f'{source}; {stat} of {args.repeats} (reference: {max(1, args.repeats // 10)})')
     table = to_markdown(rows)
     print(header)
     print(table)

@@ -490,8 +490,8 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
     const bool first = e == 0 || bn.entry_gauss[e - 1] != gi;
-    scalar_t* __restrict pf =
-        first ? ctx.grad_f + static_cast<int64_t>(gi) * C : ctx.part_f + static_cast<int64_t>(e) * C;
+    scalar_t* __restrict pf = first ? ctx.grad_f + static_cast<int64_t>(gi) * C
+                                    : ctx.part_f + static_cast<int64_t>(e) * C;
     const int32_t pos = static_cast<int32_t>(k - lb);
     bool any = false;
     double gmx = 0, gmy = 0, gA = 0, gB = 0, gC = 0, go = 0;
