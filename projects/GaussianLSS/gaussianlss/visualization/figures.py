@@ -97,6 +97,9 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     out = []
     imgs = data['inputs']['imgs']
     for b, s in enumerate(samples):
+        if 'pred_bev' not in s or not hasattr(s.pred_bev, 'seg'):
+            raise TypeError(f'{type(model).__name__}.predict gave no pred_bev.seg: the '
+                            'prediction pictures need a BEV segmentation model')
         groups = list(s.pred_bev.groups) if hasattr(s.pred_bev, 'groups') else []
         gt_groups = list(s.metainfo.get('bev_target_groups', []))
         gt = None
