@@ -94,7 +94,7 @@ def random_batch(cfg, batch_size: int, image_size: tuple[int, int] | None, devic
     the synthetic rig's six nuScenes cameras scaled to ``image_size`` (H, W)."""
     import numpy as np
     import torch
-    from mmdet3d.structures import Det3DDataSample
+    from mmdet3d.structures import Box3DMode, Det3DDataSample, LiDARInstance3DBoxes
 
     from projects.GaussianLSS.gaussianlss.datasets.synthetic.rig import (
         LIDAR_CHANNEL, build_rig)
@@ -118,7 +118,9 @@ def random_batch(cfg, batch_size: int, image_size: tuple[int, int] | None, devic
     n = len(order)
     meta = dict(cam2img=cam2img, lidar2cam=lidar2cam, lidar2img=cam2img @ lidar2cam,
                 cam2lidar=np.linalg.inv(lidar2cam), img_aug_matrix=np.tile(np.eye(4), (n, 1, 1)),
-                lidar_aug_matrix=np.eye(4), img_shape=(h, w), pad_shape=(h, w), num_views=n)
+                lidar_aug_matrix=np.eye(4), img_shape=(h, w), pad_shape=(h, w), num_views=n,
+                # the detectors' box heads decode into these
+                box_type_3d=LiDARInstance3DBoxes, box_mode_3d=Box3DMode.LIDAR)
     samples = []
     for _ in range(batch_size):
         s = Det3DDataSample()

@@ -82,3 +82,15 @@ def test_bad_arguments():
         bm.parse_args(['cfg.py', '--iters', '0'])
     with pytest.raises(FileNotFoundError, match='config file not found'):
         bm.main(['/nonexistent/cfg.py', '--iters', '1'])
+
+
+def test_detector_stages(tmp_path):
+    """The stage list also covers the detectors (bev_backbone, bev_neck, bbox_head)."""
+    cfg = REPO / 'configs' / 'quickstart' / 'bevdet_quickstart_cpu.py'
+    if not cfg.is_file():
+        pytest.skip(f'{cfg} is not in this checkout')
+    run = _benchmark().main([str(cfg), '--inputs', 'random', '--warmup', '1', '--iters', '1',
+                             '--device', 'cpu'])['runs'][0]
+    assert list(run['stages_ms_per_sample']) == ['img_backbone', 'img_neck', 'view_transform',
+                                                 'bev_backbone', 'bev_neck', 'bbox_head']
+    assert all(v > 0 for v in run['stages_ms_per_sample'].values())
