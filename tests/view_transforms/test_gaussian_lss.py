@@ -365,3 +365,22 @@ def test_bad_input_raises_naming_the_argument():
                dict(multi_scale_fusion='attention'), dict(num_depth_bins=0)):
         with pytest.raises(ValueError):
             GaussianLSSTransform(4, 2, **kw)
+
+
+def test_bev_layout_xy_is_the_transposed_grid_for_bevfusion_heads():
+    """'xy' (BEVFusion's rows-along-x) returns the 'yx' render transposed; on a non-square grid
+    the shape tells them apart, and the one opaque pixel's cell moves from (row y, col x) to
+    (row x, col y)."""
+    metas = make_metas(1, 6, img_aug='random', bev_aug=True, seed=3)
+    x = torch.zeros(1, 6, 4, 28, 60)
+    x[0, 1, 0, 5, 40] = 1.0
+    yx = one_pixel_module(bev_scales=((100, 200), ))
+    xy = one_pixel_module(bev_scales=((100, 200), ), bev_layout='xy')
+    xy.load_state_dict(yx.state_dict())
+    out_yx, out_xy = yx(x, metas=metas), xy(x, metas=metas)
+    assert out_yx.shape == (1, 2, 100, 200) and out_xy.shape == (1, 2, 200, 100)
+    torch.testing.assert_close(out_xy, out_yx.transpose(-1, -2))
+    r, c = np.unravel_index(out_yx[0, 0].argmax().item(), (100, 200))
+    assert np.unravel_index(out_xy[0, 0].argmax().item(), (200, 100)) == (c, r)
+    with pytest.raises(ValueError, match='bev_layout'):
+        GaussianLSSTransform(4, 2, image_size=NET_SIZE, bev_layout='hw')

@@ -117,3 +117,15 @@ def test_bad_input_raises_naming_the_argument():
           torch.eye(4).repeat(1, 2, 1, 1), stack_meta(metas, 'img_aug_matrix'))
     with pytest.raises(ValueError, match='z_range'):
         LSSBaselineTransform(4, 2, z_range=(1.0, 0.0))
+
+
+def test_bev_layout_xy_transposes_the_pooled_grid():
+    metas = make_metas(1, 3, img_aug='random', bev_aug=True, seed=4)
+    x = torch.randn(1, 3, 8, 4, 8)
+    yx = LSSBaselineTransform(8, 5, bev_scales=((20, 40), ), **SMALL).eval()
+    xy = LSSBaselineTransform(8, 5, bev_scales=((20, 40), ), bev_layout='xy', **SMALL).eval()
+    xy.load_state_dict(yx.state_dict())
+    with torch.no_grad():
+        out_yx, out_xy = yx(x, metas=metas), xy(x, metas=metas)
+    assert out_yx.shape == (1, 5, 20, 40) and out_xy.shape == (1, 5, 40, 20)
+    torch.testing.assert_close(out_xy, out_yx.transpose(-1, -2))

@@ -251,6 +251,11 @@ class ViewTransformBase(BaseModule):
         multi_scale_fusion: ``'conv'`` or ``'mean'``, see :class:`MultiScaleFusion`.
         norm_cfg: normalisation of the branches' conv blocks.
         init_cfg: mmengine initialisation config.
+        bev_layout: axis order of the output grid. ``'yx'`` (default): rows along y, columns
+            along x — this project's BEV frame and mmdet3d ``CenterHead``'s. ``'xy'``: rows
+            along x, the layout mmdet3d BEVFusion's ``LSSTransform`` returns and its heads
+            (``TransFusionHead``) expect; the output is the ``'yx'`` grid transposed. On a
+            square grid a wrong choice raises nothing and mirrors the scene about x = y.
     """
 
     def __init__(self, in_channels: int, out_channels: int,
@@ -259,8 +264,14 @@ class ViewTransformBase(BaseModule):
                  depth_range: Sequence[float] = (1.0, 61.0), num_depth_bins: int = 64,
                  bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
                  bev_scales: Sequence[Any] = (200, ), multi_scale_fusion: str = 'conv',
-                 norm_cfg: dict | None = None, init_cfg: Any = None) -> None:
+                 norm_cfg: dict | None = None, init_cfg: Any = None,
+                 bev_layout: str = 'yx') -> None:
         super().__init__(init_cfg=init_cfg)
+        if bev_layout not in ('yx', 'xy'):
+            raise ValueError(f"bev_layout must be 'yx' (rows along y, this project's and "
+                             f"CenterHead's layout) or 'xy' (rows along x, BEVFusion's), got "
+                             f'{bev_layout!r}')
+        self.bev_layout = bev_layout
         for name, v in (('in_channels', in_channels), ('out_channels', out_channels)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f'{name} must be an int >= 1, got {v!r}')
@@ -289,6 +300,10 @@ class ViewTransformBase(BaseModule):
         self.norm_cfg = dict(type='BN') if norm_cfg is None else norm_cfg
         self.fusion = MultiScaleFusion(out_channels, self.bev_sizes, multi_scale_fusion)
         self.last_aux: dict = {}
+
+    def to_output_layout(self, bev: Tensor) -> Tensor:
+        """(B, C, H_y, W_x) grid in this project's layout -> the configured ``bev_layout``."""
+        return bev.transpose(-1, -2) if self.bev_layout == 'xy' else bev
 
     def init_weights(self) -> None:
         super().init_weights()

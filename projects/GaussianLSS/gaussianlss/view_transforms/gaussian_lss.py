@@ -185,6 +185,8 @@ class GaussianLSSTransform(ViewTransformBase):
         num_res_blocks: bottleneck blocks per branch (default 3, as the official code).
         norm_cfg: norm of the branch conv blocks (default BN).
         init_cfg: mmengine init config.
+        bev_layout: ``'yx'`` (default, rows along y) or ``'xy'`` (rows along x, for mmdet3d
+            BEVFusion's heads); see :class:`.common.ViewTransformBase`.
 
     Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` (detached) holds
     ``opacity``, ``depth_mean``, ``depth_var`` (B, N, fH, fW), ``depth`` probabilities
@@ -202,10 +204,10 @@ class GaussianLSSTransform(ViewTransformBase):
                  bev_scales: Sequence[Any] = (50, 100, 200), blend: str = 'alpha',
                  multi_scale_fusion: str = 'conv', mid_channels: int | None = 128,
                  num_res_blocks: int = 3, norm_cfg: dict | None = None,
-                 init_cfg: Any = None) -> None:
+                 init_cfg: Any = None, bev_layout: str = 'yx') -> None:
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
-                         init_cfg)
+                         init_cfg, bev_layout)
         if not error_tolerance > 0:
             raise ValueError(f'error_tolerance (k) must be > 0, got {error_tolerance}')
         if not cov_dilation > 0:
@@ -316,10 +318,11 @@ class GaussianLSSTransform(ViewTransformBase):
                 ``.metainfo`` are accepted too).
 
         Returns:
-            Tensor[B, out_channels, H, W], the finest grid of ``bev_scales``.
+            Tensor[B, out_channels, H, W], the finest grid of ``bev_scales`` (transposed to
+            (B, C, W, H) with ``bev_layout='xy'``).
         """
         x, rays = self.parse_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
                                     img_aug_matrix, lidar_aug_matrix, metas)
         feats, logits, opacity = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
-        return self.splat(feats, probs, opacity, rays)
+        return self.to_output_layout(self.splat(feats, probs, opacity, rays))

@@ -66,7 +66,7 @@ class LSSBaselineTransform(ViewTransformBase):
         in_channels: image feature channels ``C_in``.
         out_channels: context channels ``C`` (= output channels).
         image_size, feature_stride, depth_range, num_depth_bins, bev_range,
-        multi_scale_fusion, norm_cfg, init_cfg: as :class:`.GaussianLSSTransform`.
+        multi_scale_fusion, norm_cfg, init_cfg, bev_layout: as :class:`.GaussianLSSTransform`.
         bev_scales: grid sizes (default ``(200,)``, 0.5 m over +-50 m).
         z_range: ``(z_min, z_max)`` metres of the pooled slab (default (-10, 10), BEVFusion's
             ``zbound``), or None.
@@ -89,10 +89,10 @@ class LSSBaselineTransform(ViewTransformBase):
                  z_range: Sequence[float] | None = (-10.0, 10.0),
                  multi_scale_fusion: str = 'conv', mid_channels: int | None = 128,
                  num_res_blocks: int = 3, norm_cfg: dict | None = None,
-                 init_cfg: Any = None) -> None:
+                 init_cfg: Any = None, bev_layout: str = 'yx') -> None:
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
-                         init_cfg)
+                         init_cfg, bev_layout)
         if z_range is not None:
             if len(z_range) != 2 or not z_range[1] > z_range[0]:
                 raise ValueError(f'z_range must be (z_min, z_max) with z_max > z_min, or None, '
@@ -159,10 +159,10 @@ class LSSBaselineTransform(ViewTransformBase):
         :meth:`.GaussianLSSTransform.forward`.
 
         Returns:
-            Tensor[B, out_channels, H, W].
+            Tensor[B, out_channels, H, W] (transposed with ``bev_layout='xy'``).
         """
         x, rays = self.parse_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
                                     img_aug_matrix, lidar_aug_matrix, metas)
         logits, ctx = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
-        return self.pool(probs, ctx, rays)
+        return self.to_output_layout(self.pool(probs, ctx, rays))
