@@ -30,9 +30,6 @@
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 #include <immintrin.h>
 #endif
-#ifdef __linux__
-#include <sys/mman.h>
-#endif
 
 namespace gaussian_lss {
 namespace cpu {
@@ -150,23 +147,6 @@ GLSS_AVX512 void load_band_avx512(const float* src, int64_t s1, int64_t s2, int6
       }
 }
 #endif
-
-// Asks for transparent huge pages on a freshly allocated output buffer before its first
-// write: a (C, H, W) output of tens of MB otherwise takes thousands of 4 KiB page faults,
-// which cost more than writing it. Advice only; no effect where THP is off or the memory
-// is already mapped.
-inline void advise_huge_pages(void* ptr, size_t bytes) {
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-  constexpr uintptr_t kHuge = uintptr_t(1) << 21;
-  if (bytes < 2 * kHuge) return;
-  const uintptr_t a = (reinterpret_cast<uintptr_t>(ptr) + kHuge - 1) & ~(kHuge - 1);
-  const uintptr_t e = (reinterpret_cast<uintptr_t>(ptr) + bytes) & ~(kHuge - 1);
-  if (e > a) madvise(reinterpret_cast<void*>(a), e - a, MADV_HUGEPAGE);
-#else
-  (void)ptr;
-  (void)bytes;
-#endif
-}
 
 // Prefetches the splat and feature row of the list entry `ahead` positions further on (the
 // list order is the traversal order, not memory order, so these loads would miss).
@@ -838,7 +818,6 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> forward_cpu(
   auto out = at::empty({batch_size, C, height, width}, fopts);
   auto final_T = at::empty({batch_size, height, width}, fopts);
   auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
-  advise_huge_pages(out.data_ptr(), out.nbytes());
   GLSS_PROF_ADD(kAlloc, t_alloc);
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
     const auto dtype = features.scalar_type();
@@ -894,7 +873,6 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
   auto grad_means = at::empty({N, 2}, fopts);
   auto grad_covs = at::empty({N, 3}, fopts);
   auto grad_features = at::empty({N, C}, fopts);
-  advise_huge_pages(grad_features.data_ptr(), grad_features.nbytes());
   auto grad_opac = at::empty({N}, fopts);
   if (N == 0) return {grad_means, grad_covs, grad_features, grad_opac};
   check_batch_ids(batch_ids.data_ptr<int64_t>(), N, batch_size);
