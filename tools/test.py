@@ -23,6 +23,17 @@ if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
 
 
+def _tool_utils():
+    """``tools/analysis/tool_utils.py`` (the code train.py and test.py share), imported by path."""
+    analysis = str(REPO_ROOT / 'tools' / 'analysis')
+    sys.path.insert(0, analysis)
+    try:
+        import tool_utils
+    finally:
+        sys.path.remove(analysis)
+    return tool_utils
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     from mmengine.config import DictAction
 
@@ -57,17 +68,12 @@ def main(argv: list[str] | None = None) -> dict:
         cfg.merge_from_dict(args.cfg_options)
     if args.work_dir is not None:
         cfg.work_dir = args.work_dir
+        _tool_utils().follow_work_dir(cfg, args.config, args.work_dir)
     elif cfg.get('work_dir', None) is None:
         cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(args.config))[0])
     cfg.load_from = args.checkpoint
     # --launcher pytorch without CUDA: gloo process group and CPU DDP
-    analysis = str(REPO_ROOT / 'tools' / 'analysis')
-    sys.path.insert(0, analysis)
-    try:
-        import tool_utils
-    finally:
-        sys.path.remove(analysis)
-    tool_utils.setup_cpu_distributed(cfg)
+    _tool_utils().setup_cpu_distributed(cfg)
     runner = Runner.from_cfg(cfg) if 'runner_type' not in cfg else RUNNERS.build(cfg)
     metrics = runner.test()
     metrics = {k: float(v) for k, v in metrics.items()}

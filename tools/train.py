@@ -70,6 +70,7 @@ def build_cfg(args: argparse.Namespace):
         cfg.merge_from_dict(args.cfg_options)
     if args.work_dir is not None:
         cfg.work_dir = args.work_dir
+        _tool_utils().follow_work_dir(cfg, args.config, args.work_dir)
     elif cfg.get('work_dir', None) is None:
         cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(args.config))[0])
     if args.amp:
@@ -97,16 +98,21 @@ def build_cfg(args: argparse.Namespace):
     return cfg
 
 
-def _cpu_distributed(cfg) -> None:
-    """``--launcher pytorch`` without CUDA: gloo process group and CPU DDP (see
-    ``tools/analysis/tool_utils.setup_cpu_distributed``)."""
+def _tool_utils():
+    """``tools/analysis/tool_utils.py`` (the code train.py and test.py share), imported by path."""
     analysis = str(REPO_ROOT / 'tools' / 'analysis')
     sys.path.insert(0, analysis)
     try:
         import tool_utils
     finally:
         sys.path.remove(analysis)
-    tool_utils.setup_cpu_distributed(cfg)
+    return tool_utils
+
+
+def _cpu_distributed(cfg) -> None:
+    """``--launcher pytorch`` without CUDA: gloo process group and CPU DDP (see
+    ``tools/analysis/tool_utils.setup_cpu_distributed``)."""
+    _tool_utils().setup_cpu_distributed(cfg)
 
 
 def main(argv: list[str] | None = None):

@@ -169,3 +169,29 @@ def setup_cpu_distributed(cfg) -> bool:
     wrapper['device_ids'] = None
     cfg.model_wrapper_cfg = wrapper
     return True
+
+
+def follow_work_dir(cfg, config_path: str, work_dir: str) -> list[str]:
+    """Move evaluator outputs that point into the config's default work dir to ``work_dir``.
+
+    The detection configs write ``results_nusc.json`` under
+    ``jsonfile_prefix='work_dirs/<config name>/results'`` (the default work dir). With
+    ``--work-dir DIR`` the submission belongs in ``DIR/results``; a prefix the user set
+    elsewhere (config or ``--cfg-options``) is left alone.
+
+    Returns:
+        the evaluator keys that were changed (``val_evaluator``/``test_evaluator``).
+    """
+    default = osp.join('work_dirs', osp.splitext(osp.basename(config_path))[0])
+    changed = []
+    for key in ('val_evaluator', 'test_evaluator'):
+        evaluators = cfg.get(key)
+        if evaluators is None:
+            continue
+        for ev in evaluators if isinstance(evaluators, (list, tuple)) else [evaluators]:
+            prefix = ev.get('jsonfile_prefix') if hasattr(ev, 'get') else None
+            if prefix and osp.normpath(prefix).startswith(default):
+                ev['jsonfile_prefix'] = osp.join(work_dir,
+                                                 osp.relpath(osp.normpath(prefix), default))
+                changed.append(key)
+    return changed
