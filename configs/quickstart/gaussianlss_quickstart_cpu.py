@@ -62,7 +62,7 @@ model = dict(
                                 loss_weight=1.0),
                   loss_offset=dict(type='GaussianLSSOffsetLoss', loss_weight=0.02)))
 
-max_epochs = 10
+max_epochs = 16
 lr = 3e-3
 optim_wrapper = dict(optimizer=dict(lr=lr, weight_decay=1e-4))
 param_scheduler = [

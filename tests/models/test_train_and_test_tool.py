@@ -12,19 +12,9 @@ CONFIG = REPO / 'configs' / 'quickstart' / 'gaussianlss_quickstart_cpu.py'
 
 
 @pytest.fixture(scope='module')
-def tiny_root(tmp_path_factory) -> Path:
-    from projects.GaussianLSS.gaussianlss.datasets.synthetic import generate_synthetic_nuscenes
-
-    root = Path(generate_synthetic_nuscenes(tmp_path_factory.mktemp('syn') / 'nus',
-                                            preset='tiny', seed=0))
-    sys.path.insert(0, str(REPO / 'tools'))
-    try:
-        import create_data
-    finally:
-        sys.path.pop(0)
-    create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
-                      '--max-sweeps', '0'])
-    return root
+def tiny_root(tiny_nuscenes_root) -> Path:
+    """The suite's tiny synthetic set (tests/conftest.py)."""
+    return tiny_nuscenes_root
 
 
 def _options(root: Path, work_dir: Path) -> list[str]:

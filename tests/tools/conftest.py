@@ -1,8 +1,8 @@
 """Fixtures of the tool tests: the tiny synthetic nuScenes (once per session) and tiny
 configs over it (quickstart model, 1-sample splits, no worker processes, short schedules).
 
-The dataset lines repeat tests/models/test_train_and_test_tool.py's ``tiny_root`` (session
-scope here: every tool test file shares one dataset).
+The dataset is the suite-wide ``tiny_nuscenes_root`` (tests/conftest.py), shared by every
+test file.
 """
 from __future__ import annotations
 
@@ -24,19 +24,9 @@ def _register_plugin():
 
 
 @pytest.fixture(scope='session')
-def tiny_root(tmp_path_factory) -> Path:
-    from projects.GaussianLSS.gaussianlss.datasets.synthetic import generate_synthetic_nuscenes
-
-    root = Path(generate_synthetic_nuscenes(tmp_path_factory.mktemp('syn') / 'nus',
-                                            preset='tiny', seed=0))
-    sys.path.insert(0, str(REPO / 'tools'))
-    try:
-        import create_data
-    finally:
-        sys.path.pop(0)
-    create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
-                      '--max-sweeps', '0'])
-    return root
+def tiny_root(tiny_nuscenes_root) -> Path:
+    """The suite's tiny synthetic set (tests/conftest.py)."""
+    return tiny_nuscenes_root
 
 
 @pytest.fixture(scope='session')
