@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import os.path as osp
 import sys
 from pathlib import Path
 
@@ -59,20 +58,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def build_cfg(args: argparse.Namespace):
     """The config with the command-line overrides applied."""
-    from mmengine.config import Config
     from mmengine.logging import print_log
 
-    if not osp.isfile(args.config):
-        raise FileNotFoundError(f'config file not found: {args.config}')
-    cfg = Config.fromfile(args.config)
-    cfg.launcher = args.launcher
-    if args.cfg_options is not None:
-        cfg.merge_from_dict(args.cfg_options)
-    if args.work_dir is not None:
-        cfg.work_dir = args.work_dir
-        _tool_utils().follow_work_dir(cfg, args.config, args.work_dir)
-    elif cfg.get('work_dir', None) is None:
-        cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(args.config))[0])
+    cfg = _tool_utils().runner_config(args.config, args.launcher, args.cfg_options,
+                                      args.work_dir)
     if args.amp:
         if cfg.optim_wrapper.get('type', 'OptimWrapper') == 'AmpOptimWrapper':
             print_log('AMP training is already enabled in the config.', logger='current',

@@ -195,3 +195,25 @@ def follow_work_dir(cfg, config_path: str, work_dir: str) -> list[str]:
                                                  osp.relpath(osp.normpath(prefix), default))
                 changed.append(key)
     return changed
+
+
+def runner_config(config_path: str, launcher: str, cfg_options: dict | None,
+                  work_dir: str | None):
+    """The config of ``tools/train.py`` / ``tools/test.py``: the file, ``--launcher``,
+    ``--cfg-options`` merged, then the work dir (``--work-dir``, which also moves the
+    evaluators' result prefixes, see :func:`follow_work_dir`; else the config's; else
+    ``./work_dirs/<config name>``)."""
+    from mmengine.config import Config
+
+    if not osp.isfile(config_path):
+        raise FileNotFoundError(f'config file not found: {config_path}')
+    cfg = Config.fromfile(config_path)
+    cfg.launcher = launcher
+    if cfg_options is not None:
+        cfg.merge_from_dict(cfg_options)
+    if work_dir is not None:
+        cfg.work_dir = work_dir
+        follow_work_dir(cfg, config_path, work_dir)
+    elif cfg.get('work_dir', None) is None:
+        cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(config_path))[0])
+    return cfg
