@@ -90,14 +90,9 @@ struct Splat {
   // Row filter: on the row with offset dy the cut ellipse d^T conic d <= qcut spans
   // dx in slope dy +- sqrt(h0 - h1 dy^2) (slope = -B/A, h0 = qcut/A, h1 = det(conic)/A^2).
   double slope, h0, h1;
-  // Leftmost/rightmost points of that ellipse: dx = -+ex at dy = -+ey_at_ex.
-  double ex, ey_at_ex;
-  // The same for columns: on the column with offset dx the ellipse spans dy in
-  // slope_y dx +- sqrt(h0y - h1y dx^2); its lowest/highest points are dy = -+ey at
-  // dx = -+ex_at_ey. ey = inf: no column filter.
-  double slope_y, h0y, h1y, ey, ex_at_ey;
   int32_t c0, c1, r0, r1;  // inclusive pixel box: exact footprint ∩ cut-ellipse box ∩ grid
   int32_t batch;
+  int32_t span_off;  // Binning::row_spans[span_off + (r - r0)] is row r's column span
 };
 
 // Columns (or rows) whose centre p = i + 0.5 satisfies |p - m| <= rad exactly as the kernels
@@ -202,23 +197,10 @@ inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar
     s.h0 = std::numeric_limits<double>::infinity();
     s.h1 = 0.0;
   }
-  s.ex = std::numeric_limits<double>::infinity();
-  s.ey_at_ex = 0.0;
-  s.ey = std::numeric_limits<double>::infinity();
   if (cdet > 0 && std::isfinite(cdet)) {
     // Extent of the ellipse d^T conic d <= qcut: |dx| <= sqrt(qcut (conic^-1)_xx).
     const double ex = std::sqrt(qcut * s.dC / cdet) * (1.0 + 1e-6) + 1e-6;
     const double ey = std::sqrt(qcut * s.dA / cdet) * (1.0 + 1e-6) + 1e-6;
-    s.ex = ex;
-    s.ey_at_ex = -s.dB / s.dC * ex;  // where d q / d dy = 0 on the rightmost point
-    s.slope_y = -s.dB / s.dC;
-    s.h0y = qcut / s.dC;
-    s.h1y = cdet / (s.dC * s.dC);
-    s.ey_at_ex = -s.dB / s.dC * ex;
-    s.ex_at_ey = -s.dB / s.dA * ey;  // where d q / d dx = 0 on the highest point
-    if (std::isfinite(s.slope_y) && std::isfinite(s.h0y) && std::isfinite(s.h1y) &&
-        std::isfinite(s.ex_at_ey))
-      s.ey = ey;
     clip_by_interval(mx, -ex, ex, s.c0, s.c1);
     clip_by_interval(my, -ey, ey, s.r0, s.r1);
     if (s.c0 > s.c1 || s.r0 > s.r1) return false;
@@ -243,58 +225,6 @@ inline void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int3
   clip_by_interval(s.mx, xc - hw - pad, xc + hw + pad, lo, hi);
 }
 
-// Narrows the row range [ra, rb] to the rows that the cut ellipse reaches within columns
-// [ca, cb] (a tile's part of the footprint box): a superset, since the rows are filtered
-// again by row_columns. The ellipse's y-extent over a column slab is attained on the slab's
-// edge columns or at the ellipse's extreme points lying in the slab, so the hull of those is
-// taken, over a slab widened by 1e-3 px and padded by 1e-3 px (far above the rounding of the
-// pixel offsets; the ellipse itself is already widened beyond the 1/255 cut).
-template <typename scalar_t>
-inline void slab_rows(const Splat<scalar_t>& s, int32_t ca, int32_t cb, int32_t& ra,
-                      int32_t& rb) {
-  if (!(s.ey < std::numeric_limits<double>::infinity()) || ra > rb || ca > cb) return;
-  const double mx = s.mx;
-  const double xa = static_cast<double>(ca) + 0.5 - mx - 1e-3;
-  const double xb = static_cast<double>(cb) + 0.5 - mx + 1e-3;
-  double ylo = std::numeric_limits<double>::infinity(), yhi = -ylo;
-  auto edge = [&](double x) {
-    const double h2 = s.h0y - s.h1y * x * x;
-    if (!(h2 >= 0)) return;
-    const double h = std::sqrt(h2), yc = s.slope_y * x;
-    ylo = std::min(ylo, yc - h);
-    yhi = std::max(yhi, yc + h);
-  };
-  edge(xa);
-  edge(xb);
-  auto point = [&](double x, double y) {
-    if (x >= xa && x <= xb) ylo = std::min(ylo, y), yhi = std::max(yhi, y);
-  };
-  point(s.ex_at_ey, s.ey);
-  point(-s.ex_at_ey, -s.ey);
-  point(s.ex, s.ey_at_ex);
-  point(-s.ex, -s.ey_at_ex);
-  if (!(ylo <= yhi)) {
-    rb = ra - 1;
-    return;
-  }
-  const double pad = 1e-3 + 1e-6 * (std::abs(ylo) + std::abs(yhi));
-  clip_by_interval(static_cast<double>(s.my), ylo - pad, yhi + pad, ra, rb);
-}
-
-// Widens [xlo, xhi] (column offsets from the mean) to the span of the cut ellipse on the
-// row with offset dy (nothing when the row misses it), padded like row_columns.
-template <typename scalar_t>
-inline void row_span(const Splat<scalar_t>& s, scalar_t dy, double& xlo, double& xhi) {
-  const double y = dy;
-  const double hw2 = s.h0 - s.h1 * y * y;
-  if (!(hw2 >= 0)) return;
-  const double hw = std::sqrt(hw2);
-  const double xc = s.slope * y;
-  const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
-  xlo = std::min(xlo, xc - hw - pad);
-  xhi = std::max(xhi, xc + hw + pad);
-}
-
 // Tile binning of the preprocessed Gaussians.
 struct Binning {
   int64_t tiles_x = 0, tiles_y = 0, num_tiles = 0;
@@ -304,42 +234,69 @@ struct Binning {
   std::vector<int32_t> entry_gauss;  // per entry: Gaussian index
   std::vector<int64_t> tile_begin;   // per tile: offset into tile_entries (size num_tiles + 1)
   std::vector<int32_t> tile_entries; // per tile, its entries (entry ids) in traversal order
+  // Per kept Gaussian and row of its box, the columns [lo, hi] that can pass the 1/255 cut
+  // (row_columns; lo > hi: none), two int32 per row from Splat::span_off. Computed once per
+  // call, so neither the binning nor the tile loops of forward and backward evaluate the
+  // ellipse again; every pass visits exactly these pixels.
+  std::vector<int32_t> row_spans;
 };
 
-// Visits the tiles touched by s's filtered footprint, band of tile rows by band.
+// Fills bn.row_spans for the kept Gaussians and trims each box to its first and last row
+// with a non-empty span; a Gaussian without any is dropped (keep = 0): it reaches no pixel.
+template <typename scalar_t>
+void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& keep,
+                    Binning& bn) {
+  const int64_t N = static_cast<int64_t>(splats.size());
+  std::vector<int64_t> off(N + 1, 0);
+  for (int64_t i = 0; i < N; ++i)
+    off[i + 1] = off[i] + (keep[i] ? splats[i].r1 - splats[i].r0 + 1 : 0);
+  TORCH_CHECK(2 * off[N] < std::numeric_limits<int32_t>::max(),
+              "rasterize_bev_gaussians: too many (Gaussian, row) spans: ", off[N]);
+  bn.row_spans.resize(2 * off[N]);
+  at::parallel_for(0, N, 256, [&](int64_t i0, int64_t i1) {
+    const scalar_t half = static_cast<scalar_t>(0.5);
+    for (int64_t i = i0; i < i1; ++i) {
+      if (!keep[i]) continue;
+      Splat<scalar_t>& s = splats[i];
+      int32_t* sp = bn.row_spans.data() + 2 * off[i];
+      int32_t first = -1, last = -1;
+      for (int32_t r = s.r0; r <= s.r1; ++r, sp += 2) {
+        // The dy of the tile loops, so the spans are the pixels they would test.
+        const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
+        int32_t lo = s.c0, hi = s.c1;
+        row_columns(s, dy, lo, hi);
+        sp[0] = lo;
+        sp[1] = hi;
+        if (lo <= hi) {
+          if (first < 0) first = r;
+          last = r;
+        }
+      }
+      if (first < 0) {
+        keep[i] = 0;
+        continue;
+      }
+      s.span_off = static_cast<int32_t>(off[i] + (first - s.r0));
+      s.r0 = first;
+      s.r1 = last;
+    }
+  });
+}
+
+// Visits the tiles that s's row spans touch, band of tile rows by band (exactly the tiles
+// where the tile loops visit at least one pixel).
 template <typename scalar_t, typename F>
-inline void for_each_tile(const Splat<scalar_t>& s, int64_t tiles_x, F&& f) {
-  const int32_t ty0 = s.r0 / kTile, ty1 = s.r1 / kTile;
-  const int32_t tx0 = s.c0 / kTile, tx1 = s.c1 / kTile;
-  if ((ty1 - ty0 + 1) * (tx1 - tx0 + 1) <= 2) {
-    // Small box: its tiles directly (an extra empty tile costs less than the row scan).
-    for (int32_t ty = ty0; ty <= ty1; ++ty)
-      for (int32_t tx = tx0; tx <= tx1; ++tx) f(ty * tiles_x + tx);
-    return;
-  }
-  for (int32_t ty = ty0; ty <= ty1; ++ty) {
+inline void for_each_tile(const Splat<scalar_t>& s, const int32_t* row_spans, int64_t tiles_x,
+                          F&& f) {
+  const int32_t* sp = row_spans + 2 * static_cast<int64_t>(s.span_off);
+  for (int32_t ty = s.r0 / kTile; ty <= s.r1 / kTile; ++ty) {
     const int32_t ra = std::max(s.r0, ty * kTile), rb = std::min(s.r1, ty * kTile + kTile - 1);
-    // Columns of the band: the row intervals at its two edge rows, widened to the ellipse's
-    // leftmost/rightmost point when that lies between them (a convex set's slab is spanned
-    // by those); a superset of the union over the band's rows.
-    // Same dy as the tile loops compute, so the edge rows' intervals are identical.
-    const scalar_t dya = static_cast<scalar_t>(ra) + static_cast<scalar_t>(0.5) - s.my;
-    const scalar_t dyb = static_cast<scalar_t>(rb) + static_cast<scalar_t>(0.5) - s.my;
-    const double ya = dya, yb = dyb;
-    int32_t cmin = s.c0, cmax = s.c1;
-    const double pad = 1.0;  // generous: the extreme points need not sit on a row centre
-    const double yl = -s.ey_at_ex, yr = s.ey_at_ex;
-    if ((yl >= ya - pad && yl <= yb + pad) || (yr >= ya - pad && yr <= yb + pad)) {
-      // An extreme point in the band: the ellipse's full x-range.
-      clip_by_interval(s.mx, -s.ex, s.ex, cmin, cmax);
-    } else {
-      // The hull of the edge rows' spans, taken before clipping to the box: a span that
-      // lies wholly outside [c0, c1] still bounds the rows between the edges.
-      double xlo = std::numeric_limits<double>::infinity(), xhi = -xlo;
-      row_span(s, dya, xlo, xhi);
-      row_span(s, dyb, xlo, xhi);
-      if (!(xlo <= xhi)) continue;
-      clip_by_interval(s.mx, xlo, xhi, cmin, cmax);
+    int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;
+    for (int32_t r = ra; r <= rb; ++r) {
+      const int32_t lo = sp[2 * (r - s.r0)], hi = sp[2 * (r - s.r0) + 1];
+      if (lo > hi) continue;
+      cmin = std::min(cmin, lo);
+      cmax = std::max(cmax, hi);
     }
     if (cmin > cmax) continue;
     for (int32_t tx = cmin / kTile; tx <= cmax / kTile; ++tx) f(ty * tiles_x + tx);
@@ -413,11 +370,12 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   GLSS_PROF_ADD(kSort, t_sort);
   GLSS_PROF_T(t_count);
   const int64_t M = static_cast<int64_t>(bn.order.size());
+  const int32_t* spans = bn.row_spans.data();
   std::vector<int64_t> counts(M);
   at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
     for (int64_t k = b0; k < b1; ++k) {
       int64_t c = 0;
-      for_each_tile(splats[bn.order[k]], bn.tiles_x, [&](int64_t) { ++c; });
+      for_each_tile(splats[bn.order[k]], spans, bn.tiles_x, [&](int64_t) { ++c; });
       counts[k] = c;
     }
   });
@@ -436,7 +394,7 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
       int64_t e = bn.entry_begin[k];
       const int32_t base = static_cast<int32_t>(s.batch * per_image);
       const int32_t gi = static_cast<int32_t>(bn.order[k]);
-      for_each_tile(s, bn.tiles_x, [&](int64_t t) {
+      for_each_tile(s, spans, bn.tiles_x, [&](int64_t t) {
         bn.entry_gauss[e] = gi;
         bn.entry_tile[e++] = base + static_cast<int32_t>(t);
       });

@@ -285,6 +285,7 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
   const scalar_t half = static_cast<scalar_t>(0.5);
   int64_t remaining = g.th * g.tw;
   const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
+  const int32_t* spans = bn.row_spans.data();
   GLSS_PROF_T(t_loop);
   for (int64_t k = lb; k < le; ++k) {
     if (kAlpha && remaining == 0) break;
@@ -294,15 +295,14 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
     const int32_t pos1 = static_cast<int32_t>(k - lb + 1);
-    const int32_t ca = std::max<int32_t>(s.c0, g.x0);
-    const int32_t cb = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
-    int32_t ra = std::max<int32_t>(s.r0, g.y0);
-    int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
-    slab_rows(s, ca, cb, ra, rb);
-    for (int32_t r = ra; r <= rb; ++r) {
+    const int32_t xa = static_cast<int32_t>(g.x0), xb = static_cast<int32_t>(g.x0 + g.tw - 1);
+    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    const int32_t* __restrict sp = spans + 2 * (static_cast<int64_t>(s.span_off) + (ra - s.r0));
+    for (int32_t r = ra; r <= rb; ++r, sp += 2) {
+      const int32_t lo = std::max(sp[0], xa), hi = std::min(sp[1], xb);
+      if (lo > hi) continue;
       const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
-      int32_t lo = ca, hi = cb;
-      row_columns(s, dy, lo, hi);
       const int64_t prow = (r - g.y0) * kTile - g.x0;
       for (int32_t c = lo; c <= hi; ++c) {
         const int64_t p = prow + c;
@@ -459,6 +459,7 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
   const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
   const TileGeom g = tile_geom(bn, tile, H, W);
   const int64_t lb = bn.tile_begin[tile];
+  const int32_t* spans = bn.row_spans.data();
   const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
   const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
   const scalar_t half = static_cast<scalar_t>(0.5);
@@ -475,15 +476,14 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
     const int32_t pos = static_cast<int32_t>(k - lb);
     bool any = false;
     double gmx = 0, gmy = 0, gA = 0, gB = 0, gC = 0, go = 0;
-    const int32_t ca = std::max<int32_t>(s.c0, g.x0);
-    const int32_t cb = std::min<int32_t>(s.c1, g.x0 + g.tw - 1);
-    int32_t ra = std::max<int32_t>(s.r0, g.y0);
-    int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
-    slab_rows(s, ca, cb, ra, rb);
-    for (int32_t r = ra; r <= rb; ++r) {
+    const int32_t xa = static_cast<int32_t>(g.x0), xb = static_cast<int32_t>(g.x0 + g.tw - 1);
+    const int32_t ra = std::max<int32_t>(s.r0, g.y0);
+    const int32_t rb = std::min<int32_t>(s.r1, g.y0 + g.th - 1);
+    const int32_t* __restrict sp = spans + 2 * (static_cast<int64_t>(s.span_off) + (ra - s.r0));
+    for (int32_t r = ra; r <= rb; ++r, sp += 2) {
+      const int32_t lo = std::max(sp[0], xa), hi = std::min(sp[1], xb);
+      if (lo > hi) continue;
       const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
-      int32_t lo = ca, hi = cb;
-      row_columns(s, dy, lo, hi);
       const int64_t prow = (r - g.y0) * kTile - g.x0;
       for (int32_t c = lo; c <= hi; ++c) {
         const int64_t p = prow + c;
@@ -705,6 +705,7 @@ void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& 
     for (int64_t i = i0; i < i1; ++i)
       keep[i] = preprocess<scalar_t>(m, cv, op, bid, i, H, W, splats[i]) ? 1 : 0;
   });
+  fill_row_spans(splats, keep, bn);
   GLSS_PROF_ADD(kPre, t_pre);
   bin_gaussians(splats, keep, B, H, W, alpha, bn);
 }
