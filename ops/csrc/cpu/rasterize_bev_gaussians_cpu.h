@@ -239,10 +239,12 @@ struct Binning {
   // call, so neither the binning nor the tile loops of forward and backward evaluate the
   // ellipse again; every pass visits exactly these pixels.
   std::vector<int32_t> row_spans;
+  std::vector<int32_t> gauss_tiles;  // per Gaussian index: how many tiles its spans touch
 };
 
-// Fills bn.row_spans for the kept Gaussians and trims each box to its first and last row
-// with a non-empty span; a Gaussian without any is dropped (keep = 0): it reaches no pixel.
+// Fills bn.row_spans and bn.gauss_tiles for the kept Gaussians and trims each box to its
+// first and last row with a non-empty span; a Gaussian without any is dropped (keep = 0): it
+// reaches no pixel. The tile count is the one for_each_tile visits (same bands, same spans).
 template <typename scalar_t>
 void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& keep,
                     Binning& bn) {
@@ -253,13 +255,15 @@ void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& 
   TORCH_CHECK(2 * off[N] < std::numeric_limits<int32_t>::max(),
               "rasterize_bev_gaussians: too many (Gaussian, row) spans: ", off[N]);
   bn.row_spans.resize(2 * off[N]);
+  bn.gauss_tiles.assign(N, 0);
   at::parallel_for(0, N, 256, [&](int64_t i0, int64_t i1) {
     const scalar_t half = static_cast<scalar_t>(0.5);
     for (int64_t i = i0; i < i1; ++i) {
       if (!keep[i]) continue;
       Splat<scalar_t>& s = splats[i];
       int32_t* sp = bn.row_spans.data() + 2 * off[i];
-      int32_t first = -1, last = -1;
+      int32_t first = -1, last = -1, tiles = 0;
+      int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;  // of the current band
       for (int32_t r = s.r0; r <= s.r1; ++r, sp += 2) {
         // The dy of the tile loops, so the spans are the pixels they would test.
         const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
@@ -270,8 +274,16 @@ void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& 
         if (lo <= hi) {
           if (first < 0) first = r;
           last = r;
+          cmin = std::min(cmin, lo);
+          cmax = std::max(cmax, hi);
+        }
+        if ((r % kTile == kTile - 1 || r == s.r1) && cmin <= cmax) {
+          tiles += cmax / kTile - cmin / kTile + 1;
+          cmin = std::numeric_limits<int32_t>::max();
+          cmax = -1;
         }
       }
+      bn.gauss_tiles[i] = tiles;
       if (first < 0) {
         keep[i] = 0;
         continue;
@@ -371,16 +383,9 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   GLSS_PROF_T(t_count);
   const int64_t M = static_cast<int64_t>(bn.order.size());
   const int32_t* spans = bn.row_spans.data();
-  std::vector<int64_t> counts(M);
-  at::parallel_for(0, M, 256, [&](int64_t b0, int64_t b1) {
-    for (int64_t k = b0; k < b1; ++k) {
-      int64_t c = 0;
-      for_each_tile(splats[bn.order[k]], spans, bn.tiles_x, [&](int64_t) { ++c; });
-      counts[k] = c;
-    }
-  });
   bn.entry_begin.assign(M + 1, 0);
-  for (int64_t k = 0; k < M; ++k) bn.entry_begin[k + 1] = bn.entry_begin[k] + counts[k];
+  for (int64_t k = 0; k < M; ++k)
+    bn.entry_begin[k + 1] = bn.entry_begin[k] + bn.gauss_tiles[bn.order[k]];
   const int64_t E = bn.entry_begin[M];
   TORCH_CHECK(E < std::numeric_limits<int32_t>::max(),
               "rasterize_bev_gaussians: too many (tile, Gaussian) pairs: ", E);
