@@ -68,6 +68,8 @@ def has_ops() -> bool:
 
 def ensure_loaded() -> None:
     """Loads ``ops._C`` or raises RuntimeError with the build command and the cause."""
+    if _loaded:  # lock-free once loaded, so torch.compile traces through the wrapper
+        return
     _load()
     if not _loaded:
         raise RuntimeError(

@@ -11,6 +11,13 @@ __all__ = ['rasterize_bev_gaussians', 'rasterize_bev_gaussians_with_state']
 _BLENDS = ('alpha', 'sum')
 
 
+def _is_compiling() -> bool:
+    compiler = getattr(torch, 'compiler', None)  # torch >= 2.3
+    if compiler is not None and hasattr(compiler, 'is_compiling'):
+        return compiler.is_compiling()
+    return torch._dynamo.is_compiling()
+
+
 def _check_inputs(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
                   batch_ids: Tensor, batch_size: int, height: int, width: int,
                   blend: str) -> None:
@@ -45,7 +52,9 @@ def _check_inputs(means: Tensor, covs: Tensor, features: Tensor, opacities: Tens
         if t.device != features.device:
             raise ValueError(f'{name} must be on the device of features ({features.device}), '
                              f'got {t.device}')
-    if n > 0:
+    # The range needs the values (a device sync on CUDA, a graph break under torch.compile);
+    # while tracing it is left to the kernels, which check it too and name the first bad index.
+    if n > 0 and not _is_compiling():
         lo, hi = int(batch_ids.min()), int(batch_ids.max())
         if lo < 0 or hi >= batch_size:
             raise ValueError(f'batch_ids must lie in [0, batch_size = {batch_size}), got values '

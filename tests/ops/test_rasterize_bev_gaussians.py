@@ -79,13 +79,54 @@ def test_schema_and_registration():
         'gaussian_lss::rasterize_bev_gaussians_forward', 'CUDA')
 
 
-def test_optests_schema_and_autograd_registration():
-    # torch 2.1.2's optests need `expecttest`; without it the direct checks above stand in.
+@pytest.mark.parametrize('device', DEVICES)
+@pytest.mark.parametrize('blend', ['alpha', 'sum'])
+def test_opcheck(blend, device):
+    # torch 2.1.2's optests need `expecttest` (in requirements/stack.in); all five checks:
+    # schema, autograd registration, fake tensors (the Meta kernels) and AOT autograd with
+    # static and dynamic shapes.
     optests = pytest.importorskip('torch.testing._internal.optests')
-    m, c, f, o, b = random_gaussians(20, 3, 16, 16)
-    args = ([t.requires_grad_() for t in (m, c, f, o)] + [b, 1, 16, 16, 'alpha'])
-    optests.opcheck(OP.rasterize_bev_gaussians_forward.default, args,
-                    test_utils=('test_schema', 'test_autograd_registration'))
+    m, c, f, o, b = to(device, *random_gaussians(20, 3, 16, 16, batch=2))
+    args = ([t.requires_grad_() for t in (m, c, f, o)] + [b, 2, 16, 12, blend])
+    result = optests.opcheck(OP.rasterize_bev_gaussians_forward.default, args,
+                             test_utils=tuple(optests.generate_tests.ALL_TEST_UTILS),
+                             raise_exception=False)
+    assert set(result) == set(optests.generate_tests.ALL_TEST_UTILS)
+    assert all(v == 'SUCCESS' for v in result.values()), result
+
+
+def test_meta_kernels_give_shapes_without_data():
+    for name in ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward'):
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(f'gaussian_lss::{name}', 'Meta')
+    m, c, f, o, b = (t.to('meta') for t in random_gaussians(7, 5, 4, 4, dtype=torch.float32))
+    out, final_t, n_contrib = OP.rasterize_bev_gaussians_forward(m, c, f, o, b, 3, 9, 11, 'sum')
+    assert out.device.type == 'meta' and out.shape == (3, 5, 9, 11) and out.dtype == f.dtype
+    assert final_t.shape == (3, 9, 11) and n_contrib.shape == (3, 9, 11)
+    assert n_contrib.dtype == torch.int32
+    grads = OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
+                                                'sum')
+    assert [tuple(g.shape) for g in grads] == [(7, 2), (7, 3), (7, 5), (7,)]
+    with pytest.raises(RuntimeError, match='blend must be'):
+        OP.rasterize_bev_gaussians_forward(m, c, f, o, b, 3, 9, 11, 'max')
+    with pytest.raises(RuntimeError, match='batch_ids must be int64'):
+        OP.rasterize_bev_gaussians_forward(m, c, f, o, b.int(), 3, 9, 11, 'sum')
+
+
+def test_torch_compile_captures_the_op():
+    # aot_eager: Dynamo + AOT autograd through the Meta and Autograd kernels, no code generation.
+    m, c, f, o, b = random_gaussians(40, 4, 16, 16, dtype=torch.float32)
+
+    def loss(m, c, f, o):
+        return (rasterize_bev_gaussians(m, c, f, o, b, 1, 16, 16) ** 2).sum()
+
+    compiled = torch.compile(loss, backend='aot_eager', fullgraph=True)
+    eager_in = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    comp_in = [t.clone().requires_grad_() for t in (m, c, f, o)]
+    expected = loss(*eager_in)
+    got = compiled(*comp_in)
+    torch.testing.assert_close(got, expected)
+    for a, e in zip(torch.autograd.grad(got, comp_in), torch.autograd.grad(expected, eager_in)):
+        torch.testing.assert_close(a, e)
 
 
 def test_autograd_outputs_and_double_backward_rejected():
