@@ -56,7 +56,8 @@ def make_extensions():
     sources = _sources('*.cpp', 'cpu/*.cpp', 'autograd/*.cpp', 'meta/*.cpp')
     # -ffp-contract=off: the CPU kernel evaluates alpha in the forward, in the backward and
     # as the PyTorch reference does, so the 1/255 cut and T < 1e-4 stop decisions agree.
-    extra_compile_args = {'cxx': ['-O3', '-fopenmp', '-ffp-contract=off']}
+    # -fno-math-errno: sqrt becomes one instruction (vectorisable); no result changes.
+    extra_compile_args = {'cxx': ['-O3', '-fopenmp', '-ffp-contract=off', '-fno-math-errno']}
     define_macros = []
     with_cuda = _want_cuda(torch, CUDA_HOME)
     if with_cuda:

@@ -74,6 +74,14 @@ struct Scope {
 #define GLSS_PROF_DUMP(w)
 #endif
 
+// Per-Gaussian helpers are forced inline so that the ISA variants of their callers (see the
+// kernel file) compile them for that ISA (rounding instructions instead of libm floor/ceil).
+#if defined(__GNUC__)
+#define GLSS_HOT_INLINE inline __attribute__((always_inline))
+#else
+#define GLSS_HOT_INLINE inline
+#endif
+
 namespace gaussian_lss {
 namespace cpu {
 
@@ -98,7 +106,7 @@ struct Splat {
 // Columns (or rows) whose centre p = i + 0.5 satisfies |p - m| <= rad exactly as the kernels
 // and the reference evaluate it in scalar_t; clipped to [0, n - 1]. Empty: lo > hi.
 template <typename scalar_t>
-inline void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, int32_t& hi) {
+GLSS_HOT_INLINE void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, int32_t& hi) {
   const double lo_d = std::ceil(static_cast<double>(m) - rad - 0.5) - 1.0;
   const double hi_d = std::floor(static_cast<double>(m) + rad - 0.5) + 1.0;
   if (!(hi_d >= 0.0) || !(lo_d <= static_cast<double>(n - 1))) {
@@ -118,12 +126,12 @@ inline void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, in
 // floor/ceil through integer truncation: baseline x86-64 has no rounding instruction and
 // std::floor/ceil would be library calls in the hottest loops. x is clamped to +-1e9 first
 // (NaN goes to the side that leaves an interval unchanged).
-inline int64_t fast_floor_hi(double x) {  // floor(x), NaN -> +1e9
+GLSS_HOT_INLINE int64_t fast_floor_hi(double x) {  // floor(x), NaN -> +1e9
   x = x < 1e9 ? (x > -1e9 ? x : -1e9) : 1e9;
   const int64_t i = static_cast<int64_t>(x);
   return i - (static_cast<double>(i) > x);
 }
-inline int64_t fast_ceil_lo(double x) {  // ceil(x), NaN -> -1e9
+GLSS_HOT_INLINE int64_t fast_ceil_lo(double x) {  // ceil(x), NaN -> -1e9
   x = x > -1e9 ? (x < 1e9 ? x : 1e9) : -1e9;
   const int64_t i = static_cast<int64_t>(x);
   return i + (static_cast<double>(i) < x);
@@ -131,7 +139,7 @@ inline int64_t fast_ceil_lo(double x) {  // ceil(x), NaN -> -1e9
 
 // Intersects [lo, hi] (pixel indices) with the pixels whose centre offset x = i + 0.5 - m
 // lies in [xlo, xhi] (a conservative real interval).
-inline void clip_by_interval(double m, double xlo, double xhi, int32_t& lo, int32_t& hi) {
+GLSS_HOT_INLINE void clip_by_interval(double m, double xlo, double xhi, int32_t& lo, int32_t& hi) {
   const int64_t a = fast_ceil_lo(m + xlo - 0.5);
   const int64_t b = fast_floor_hi(m + xhi - 0.5);
   if (a > lo) lo = static_cast<int32_t>(std::min<int64_t>(a, static_cast<int64_t>(hi) + 1));
@@ -141,7 +149,7 @@ inline void clip_by_interval(double m, double xlo, double xhi, int32_t& lo, int3
 // Preprocesses Gaussian i. Returns false when it can contribute nowhere (invalid covariance
 // or non-finite input, opacity too small for any alpha >= 1/255, footprint off the grid).
 template <typename scalar_t>
-inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar_t* opac,
+GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar_t* opac,
                        const int64_t* bids, int64_t i, int64_t H, int64_t W,
                        Splat<scalar_t>& s) {
   const scalar_t mx = means[2 * i], my = means[2 * i + 1];
@@ -211,7 +219,7 @@ inline bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar
 // Columns of row offset dy (= row centre - mean) that can pass the 1/255 cut, intersected
 // into [lo, hi].
 template <typename scalar_t>
-inline void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int32_t& hi) {
+GLSS_HOT_INLINE void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int32_t& hi) {
   const double y = dy;
   const double hw2 = s.h0 - s.h1 * y * y;
   if (!(hw2 >= 0)) {
@@ -242,12 +250,81 @@ struct Binning {
   std::vector<int32_t> gauss_tiles;  // per Gaussian index: how many tiles its spans touch
 };
 
+// The work of fill_row_spans for Gaussians [i0, i1); off[i] is Gaussian i's first row slot.
+template <typename scalar_t>
+GLSS_HOT_INLINE void fill_row_spans_range(std::vector<Splat<scalar_t>>& splats,
+                                          std::vector<uint8_t>& keep, const int64_t* off,
+                                          Binning& bn, int64_t i0, int64_t i1) {
+  const scalar_t half = static_cast<scalar_t>(0.5);
+  std::vector<int32_t> los, his;
+  for (int64_t i = i0; i < i1; ++i) {
+    if (!keep[i]) continue;
+    Splat<scalar_t>& s = splats[i];
+    const int32_t nr = s.r1 - s.r0 + 1;
+    if (static_cast<int32_t>(los.size()) < nr) los.resize(nr), his.resize(nr);
+    // row_columns(s, dy, c0, c1) for every row of the box, written without branches so that
+    // the compiler vectorises it across rows: the same operations in the same order (the
+    // clamps of fast_ceil_lo / fast_floor_hi, then exact ceil / floor), so the same spans.
+    {
+      const scalar_t my = s.my;
+      const double mx = s.mx, slope = s.slope, h0 = s.h0, h1 = s.h1;
+      const int32_t r0 = s.r0, c0 = s.c0, c1 = s.c1;
+      int32_t* __restrict lo_out = los.data();
+      int32_t* __restrict hi_out = his.data();
+      for (int32_t j = 0; j < nr; ++j) {
+        // The dy of the tile loops, so the spans are the pixels they would test.
+        const double y = static_cast<scalar_t>(r0 + j) + half - my;
+        const double hw2 = h0 - h1 * y * y;
+        const bool ok = hw2 >= 0;
+        const double hw = std::sqrt(ok ? hw2 : 0.0);
+        const double xc = slope * y;
+        const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
+        double a = mx + (xc - hw - pad) - 0.5, b = mx + (xc + hw + pad) - 0.5;
+        a = a > -1e9 ? (a < 1e9 ? a : 1e9) : -1e9;  // NaN -> -1e9
+        b = b < 1e9 ? (b > -1e9 ? b : -1e9) : 1e9;  // NaN -> +1e9
+        const int32_t lo = std::max(c0, static_cast<int32_t>(std::ceil(a)));
+        const int32_t hi = std::min(c1, static_cast<int32_t>(std::floor(b)));
+        lo_out[j] = lo;
+        hi_out[j] = ok ? hi : lo - 1;
+      }
+    }
+    int32_t* sp = bn.row_spans.data() + 2 * off[i];
+    int32_t first = -1, last = -1, tiles = 0;
+    int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;  // of the current band
+    for (int32_t r = s.r0; r <= s.r1; ++r, sp += 2) {
+      const int32_t lo = los[r - s.r0], hi = his[r - s.r0];
+      sp[0] = lo;
+      sp[1] = hi;
+      if (lo <= hi) {
+        if (first < 0) first = r;
+        last = r;
+        cmin = std::min(cmin, lo);
+        cmax = std::max(cmax, hi);
+      }
+      if ((r % kTile == kTile - 1 || r == s.r1) && cmin <= cmax) {
+        tiles += cmax / kTile - cmin / kTile + 1;
+        cmin = std::numeric_limits<int32_t>::max();
+        cmax = -1;
+      }
+    }
+    bn.gauss_tiles[i] = tiles;
+    if (first < 0) {
+      keep[i] = 0;
+      continue;
+    }
+    s.span_off = static_cast<int32_t>(off[i] + (first - s.r0));
+    s.r0 = first;
+    s.r1 = last;
+  }
+}
+
 // Fills bn.row_spans and bn.gauss_tiles for the kept Gaussians and trims each box to its
 // first and last row with a non-empty span; a Gaussian without any is dropped (keep = 0): it
 // reaches no pixel. The tile count is the one for_each_tile visits (same bands, same spans).
-template <typename scalar_t>
+// range_fn(splats, keep, off, bn, i0, i1) runs fill_row_spans_range (an ISA variant of it).
+template <typename scalar_t, typename RangeFn>
 void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& keep,
-                    Binning& bn) {
+                    Binning& bn, RangeFn&& range_fn) {
   const int64_t N = static_cast<int64_t>(splats.size());
   std::vector<int64_t> off(N + 1, 0);
   for (int64_t i = 0; i < N; ++i)
@@ -256,43 +333,8 @@ void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& 
               "rasterize_bev_gaussians: too many (Gaussian, row) spans: ", off[N]);
   bn.row_spans.resize(2 * off[N]);
   bn.gauss_tiles.assign(N, 0);
-  at::parallel_for(0, N, 256, [&](int64_t i0, int64_t i1) {
-    const scalar_t half = static_cast<scalar_t>(0.5);
-    for (int64_t i = i0; i < i1; ++i) {
-      if (!keep[i]) continue;
-      Splat<scalar_t>& s = splats[i];
-      int32_t* sp = bn.row_spans.data() + 2 * off[i];
-      int32_t first = -1, last = -1, tiles = 0;
-      int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;  // of the current band
-      for (int32_t r = s.r0; r <= s.r1; ++r, sp += 2) {
-        // The dy of the tile loops, so the spans are the pixels they would test.
-        const scalar_t dy = static_cast<scalar_t>(r) + half - s.my;
-        int32_t lo = s.c0, hi = s.c1;
-        row_columns(s, dy, lo, hi);
-        sp[0] = lo;
-        sp[1] = hi;
-        if (lo <= hi) {
-          if (first < 0) first = r;
-          last = r;
-          cmin = std::min(cmin, lo);
-          cmax = std::max(cmax, hi);
-        }
-        if ((r % kTile == kTile - 1 || r == s.r1) && cmin <= cmax) {
-          tiles += cmax / kTile - cmin / kTile + 1;
-          cmin = std::numeric_limits<int32_t>::max();
-          cmax = -1;
-        }
-      }
-      bn.gauss_tiles[i] = tiles;
-      if (first < 0) {
-        keep[i] = 0;
-        continue;
-      }
-      s.span_off = static_cast<int32_t>(off[i] + (first - s.r0));
-      s.r0 = first;
-      s.r1 = last;
-    }
-  });
+  at::parallel_for(0, N, 256,
+                   [&](int64_t i0, int64_t i1) { range_fn(splats, keep, off.data(), bn, i0, i1); });
 }
 
 // Visits the tiles that s's row spans touch, band of tile rows by band (exactly the tiles

@@ -689,6 +689,54 @@ void check_batch_ids(const int64_t* bids, int64_t N, int64_t B) {
               B, "), got batch_ids[", bad, "] = ", bad >= 0 ? bids[bad] : 0);
 }
 
+// ISA variants of the per-Gaussian preparation (preprocess, then the row spans): the same
+// operations in the same order whatever the variant (no FMA contraction: -ffp-contract=off),
+// so the same bits; the AVX variants get rounding instructions for floor/ceil.
+template <typename scalar_t>
+struct PrepRange {
+  const scalar_t *m, *cv, *op;
+  const int64_t* bid;
+  int64_t H, W;
+  std::vector<Splat<scalar_t>>* splats;
+  std::vector<uint8_t>* keep;
+};
+template <typename scalar_t>
+GLSS_INLINE void preprocess_range_impl(const PrepRange<scalar_t>& p, int64_t i0, int64_t i1) {
+  Splat<scalar_t>* splats = p.splats->data();
+  uint8_t* keep = p.keep->data();
+  for (int64_t i = i0; i < i1; ++i)
+    keep[i] = preprocess<scalar_t>(p.m, p.cv, p.op, p.bid, i, p.H, p.W, splats[i]) ? 1 : 0;
+}
+template <typename scalar_t>
+void preprocess_range_base(const PrepRange<scalar_t>& p, int64_t i0, int64_t i1) {
+  preprocess_range_impl(p, i0, i1);
+}
+template <typename scalar_t>
+void spans_range_base(std::vector<Splat<scalar_t>>& sp, std::vector<uint8_t>& keep,
+                      const int64_t* off, Binning& bn, int64_t i0, int64_t i1) {
+  fill_row_spans_range(sp, keep, off, bn, i0, i1);
+}
+#ifdef GLSS_X86_DISPATCH
+template <typename scalar_t>
+GLSS_AVX2 void preprocess_range_avx2(const PrepRange<scalar_t>& p, int64_t i0, int64_t i1) {
+  preprocess_range_impl(p, i0, i1);
+}
+template <typename scalar_t>
+GLSS_AVX512 void preprocess_range_avx512(const PrepRange<scalar_t>& p, int64_t i0, int64_t i1) {
+  preprocess_range_impl(p, i0, i1);
+}
+template <typename scalar_t>
+GLSS_AVX2 void spans_range_avx2(std::vector<Splat<scalar_t>>& sp, std::vector<uint8_t>& keep,
+                                const int64_t* off, Binning& bn, int64_t i0, int64_t i1) {
+  fill_row_spans_range(sp, keep, off, bn, i0, i1);
+}
+template <typename scalar_t>
+GLSS_AVX512 void spans_range_avx512(std::vector<Splat<scalar_t>>& sp, std::vector<uint8_t>& keep,
+                                    const int64_t* off, Binning& bn, int64_t i0, int64_t i1) {
+  fill_row_spans_range(sp, keep, off, bn, i0, i1);
+}
+#endif
+
 template <typename scalar_t>
 void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& opacities,
              const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W, bool alpha,
@@ -701,11 +749,24 @@ void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& 
   const scalar_t* op = opacities.data_ptr<scalar_t>();
   const int64_t* bid = batch_ids.data_ptr<int64_t>();
   GLSS_PROF_T(t_pre);
-  at::parallel_for(0, N, 512, [&](int64_t i0, int64_t i1) {
-    for (int64_t i = i0; i < i1; ++i)
-      keep[i] = preprocess<scalar_t>(m, cv, op, bid, i, H, W, splats[i]) ? 1 : 0;
-  });
-  fill_row_spans(splats, keep, bn);
+  auto pre = &preprocess_range_base<scalar_t>;
+  auto spans = &spans_range_base<scalar_t>;
+#ifdef GLSS_X86_DISPATCH
+  switch (detect_isa()) {
+    case kIsaAvx512:
+      pre = &preprocess_range_avx512<scalar_t>;
+      spans = &spans_range_avx512<scalar_t>;
+      break;
+    case kIsaAvx2:
+      pre = &preprocess_range_avx2<scalar_t>;
+      spans = &spans_range_avx2<scalar_t>;
+      break;
+    default: break;
+  }
+#endif
+  const PrepRange<scalar_t> pr{m, cv, op, bid, H, W, &splats, &keep};
+  at::parallel_for(0, N, 512, [&](int64_t i0, int64_t i1) { pre(pr, i0, i1); });
+  fill_row_spans(splats, keep, bn, spans);
   GLSS_PROF_ADD(kPre, t_pre);
   bin_gaussians(splats, keep, B, H, W, alpha, bn);
 }
