@@ -2,16 +2,21 @@
 
 The CPU kernel works band by band (a row of 16 x 16 tiles of one sample): it composites
 every tile of the band, writes the band out channel plane by channel plane, and in the
-backward gathers grad_out for the tiles that have something to walk. Per (tile, Gaussian)
-entry it narrows the rows to those the cut ellipse reaches within the tile's columns; a
-Gaussian's first entry writes its feature gradient directly and later entries go through
-per-entry slots; the traversal order comes from stable radix passes (opacity, then sample).
-Each test below is built so that one of these paths is exercised where a mistake would
-show up as a mismatch with the reference.
+backward gathers grad_out for the tiles that have something to walk. Each Gaussian's row
+spans (the columns its cut ellipse covers on each row) are computed once per call and bin it
+to exactly the tiles they touch; a Gaussian's first entry writes its feature gradient
+directly and later entries go through per-entry slots; the traversal order comes from stable
+radix passes (opacity, then sample); the hot functions exist per ISA (AVX-512, AVX2,
+baseline). Each test below is built so that one of these paths is exercised where a mistake
+would show up as a mismatch with the reference (or, for the ISA variants, between them).
 """
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -213,3 +218,54 @@ def test_backward_reuses_forward_preparation_only_for_identical_inputs():
     for a, r in zip(got, truth):
         assert torch.equal(a, r)
     assert not torch.equal(got[0], hit[0])
+
+
+_ISA_SCRIPT = r"""
+import sys, torch
+from ops import _extension
+sys.path.insert(0, sys.argv[2])
+from test_rasterize_cpu_paths import elongated_gaussians
+_extension.ensure_loaded()
+op = torch.ops.gaussian_lss
+results = []
+# C = 1, 17 and 40: the AVX-512 write-out/gather's 16-channel blocks and their tails; a
+# 37-column grid: partial right-edge tiles; float32 and float64, both blends.
+for dtype, C in ((torch.float32, 1), (torch.float32, 17), (torch.float32, 40),
+                 (torch.float64, 17)):
+    m, c, f, o, b = elongated_gaussians(120, C, 35, 37, 2, dtype=dtype, seed=C)
+    for blend in ('alpha', 'sum'):
+        out, t, n = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
+        cot = torch.randn(out.shape, generator=torch.Generator().manual_seed(3), dtype=dtype)
+        grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 2, 35, 37, blend)
+        results.append([out, t, n, *grads])
+torch.save(results, sys.argv[1])
+"""
+
+
+def _run_isa(isa: str, out: Path) -> subprocess.CompletedProcess:
+    here = Path(__file__).resolve().parent
+    env = dict(os.environ, GAUSSIAN_LSS_CPU_ISA=isa,
+               PYTHONPATH=os.pathsep.join([str(here.parents[1]), os.environ.get('PYTHONPATH', '')]))
+    return subprocess.run([sys.executable, '-c', _ISA_SCRIPT, str(out), str(here)], env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_isa_variants_give_identical_bits(tmp_path):
+    # Every per-ISA variant (tile loops, write-out, gather, preparation) must give the same
+    # bits; GAUSSIAN_LSS_CPU_ISA lowers the variant so that this machine runs each one it can.
+    runs = {}
+    for isa in ('avx512', 'avx2', 'base'):
+        path = tmp_path / f'{isa}.pt'
+        proc = _run_isa(isa, path)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs[isa] = torch.load(path)
+    for isa in ('avx2', 'base'):
+        for case, (got, ref) in enumerate(zip(runs[isa], runs['avx512'])):
+            for k, (a, r) in enumerate(zip(got, ref)):
+                assert torch.equal(a, r), f'{isa} differs from avx512: case {case}, output {k}'
+
+
+def test_isa_override_rejects_unknown_values(tmp_path):
+    proc = _run_isa('sse9', tmp_path / 'x.pt')
+    assert proc.returncode != 0
+    assert 'GAUSSIAN_LSS_CPU_ISA must be avx512, avx2 or base, got "sse9"' in proc.stderr

@@ -17,6 +17,7 @@
 #include <ATen/ATen.h>
 #include <torch/library.h>
 
+#include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <mutex>
@@ -621,15 +622,26 @@ GLSS_AVX512 void backward_band_avx512(const BwdCtx<scalar_t>& c, int64_t t,
 }
 #endif
 
+// The widest variant the CPU runs, lowered by the environment variable
+// GAUSSIAN_LSS_CPU_ISA=avx512|avx2|base (read once per process): every variant gives the same
+// bits, and the override lets one machine test the variants it would not pick itself.
 Isa detect_isa() {
 #ifdef GLSS_X86_DISPATCH
   static const Isa isa = [] {
     __builtin_cpu_init();
+    Isa best = kIsaBase;
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
         __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq"))
-      return kIsaAvx512;
-    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return kIsaAvx2;
-    return kIsaBase;
+      best = kIsaAvx512;
+    else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
+      best = kIsaAvx2;
+    const char* env = std::getenv("GAUSSIAN_LSS_CPU_ISA");
+    if (env == nullptr || *env == '\0') return best;
+    const std::string want(env);
+    TORCH_CHECK(want == "avx512" || want == "avx2" || want == "base",
+                "GAUSSIAN_LSS_CPU_ISA must be avx512, avx2 or base, got \"", want, "\"");
+    const Isa asked = want == "avx512" ? kIsaAvx512 : want == "avx2" ? kIsaAvx2 : kIsaBase;
+    return std::min(asked, best);
   }();
   return isa;
 #else
