@@ -147,6 +147,97 @@ GLSS_AVX512 void load_band_avx512(const float* src, int64_t s1, int64_t s2, int6
                              _mm512_maskz_loadu_ps(m, src + ch * s1 + ly * s2 + x0), 4);
       }
 }
+
+// The AVX2 versions of the band write-out and gather: the same loops over 8-channel blocks
+// and 8-pixel halves of a tile row, with 8 x 8 in-register transposes; channels past the last
+// multiple of 8 go element by element. (The generic element-by-element copy of the whole band
+// was 5-7x slower: 16-float pieces scattered over the channel planes, one float at a time.)
+GLSS_AVX2 GLSS_INLINE void transpose8(__m256 r[8]) {
+  __m256 t[8];
+  for (int i = 0; i < 4; ++i) {
+    t[2 * i] = _mm256_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+    t[2 * i + 1] = _mm256_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+  }
+  __m256 u[8];
+  for (int h = 0; h < 2; ++h) {  // rows 0-3, then rows 4-7
+    const __m256 a0 = t[4 * h], a1 = t[4 * h + 1], a2 = t[4 * h + 2], a3 = t[4 * h + 3];
+    u[4 * h] = _mm256_shuffle_ps(a0, a2, _MM_SHUFFLE(1, 0, 1, 0));
+    u[4 * h + 1] = _mm256_shuffle_ps(a0, a2, _MM_SHUFFLE(3, 2, 3, 2));
+    u[4 * h + 2] = _mm256_shuffle_ps(a1, a3, _MM_SHUFFLE(1, 0, 1, 0));
+    u[4 * h + 3] = _mm256_shuffle_ps(a1, a3, _MM_SHUFFLE(3, 2, 3, 2));
+  }
+  for (int j = 0; j < 4; ++j) {
+    r[j] = _mm256_permute2f128_ps(u[j], u[4 + j], 0x20);
+    r[4 + j] = _mm256_permute2f128_ps(u[j], u[4 + j], 0x31);
+  }
+}
+GLSS_AVX2 GLSS_INLINE __m256i lane_mask8(int64_t n) {  // lanes < n set
+  return _mm256_cmpgt_epi32(_mm256_set1_epi32(static_cast<int32_t>(n)),
+                            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+}
+GLSS_AVX2 void store_band_avx2(const float* acc, int64_t C, float* out, int64_t W, int64_t HW,
+                               int64_t th, int64_t tiles_x) {
+  const int64_t C8 = C / 8 * 8, tstride = int64_t(kTile) * kTile * C;
+  for (int64_t cb = 0; cb < C8; cb += 8)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        for (int64_t px0 = 0; px0 < tw; px0 += 8) {
+          const int64_t n = std::min<int64_t>(8, tw - px0);
+          // Rows past tw are read (inside the tile's accumulator) but never stored.
+          const float* src = acc + tx * tstride + (ly * kTile + px0) * C + cb;
+          __m256 r[8];
+          for (int px = 0; px < 8; ++px) r[px] = _mm256_loadu_ps(src + px * C);
+          transpose8(r);
+          float* dst = out + cb * HW + ly * W + x0 + px0;
+          if (n == 8) {
+            for (int c = 0; c < 8; ++c) _mm256_storeu_ps(dst + c * HW, r[c]);
+          } else {
+            const __m256i m = lane_mask8(n);
+            for (int c = 0; c < 8; ++c) _mm256_maskstore_ps(dst + c * HW, m, r[c]);
+          }
+        }
+      }
+  for (int64_t ch = C8; ch < C; ++ch)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        const float* a = acc + tx * tstride + ly * kTile * C + ch;
+        for (int64_t lx = 0; lx < tw; ++lx) out[ch * HW + ly * W + x0 + lx] = a[lx * C];
+      }
+}
+GLSS_AVX2 void load_band_avx2(const float* src, int64_t s1, int64_t s2, int64_t C, float* G,
+                              int64_t W, int64_t th, int64_t tiles_x, const uint8_t* need) {
+  const int64_t C8 = C / 8 * 8, tstride = int64_t(kTile) * kTile * C;
+  for (int64_t cb = 0; cb < C8; cb += 8)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        if (!need[tx]) continue;
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        for (int64_t px0 = 0; px0 < tw; px0 += 8) {
+          const int64_t n = std::min<int64_t>(8, tw - px0);
+          const float* row = src + cb * s1 + ly * s2 + x0 + px0;
+          __m256 r[8];
+          if (n == 8) {
+            for (int c = 0; c < 8; ++c) r[c] = _mm256_loadu_ps(row + c * s1);
+          } else {  // pixels past the grid edge read as 0 (never walked)
+            const __m256i m = lane_mask8(n);
+            for (int c = 0; c < 8; ++c) r[c] = _mm256_maskload_ps(row + c * s1, m);
+          }
+          transpose8(r);
+          float* dst = G + tx * tstride + (ly * kTile + px0) * C + cb;
+          for (int px = 0; px < 8; ++px) _mm256_storeu_ps(dst + px * C, r[px]);
+        }
+      }
+  for (int64_t ch = C8; ch < C; ++ch)
+    for (int64_t ly = 0; ly < th; ++ly)
+      for (int64_t tx = 0; tx < tiles_x; ++tx) {
+        if (!need[tx]) continue;
+        const int64_t x0 = tx * kTile, tw = std::min<int64_t>(kTile, W - x0);
+        float* dst = G + tx * tstride + ly * kTile * C + ch;
+        for (int64_t lx = 0; lx < tw; ++lx) dst[lx * C] = src[ch * s1 + ly * s2 + x0 + lx];
+      }
+}
 #endif
 
 // Prefetches the splat and feature row of the list entry `ahead` positions further on (the
@@ -205,10 +296,37 @@ GLSS_AVX512 inline float dot_avx512(const float* __restrict x, const float* __re
 }
 #endif
 
+#ifdef GLSS_X86_DISPATCH
+// dot() for float with AVX2: dot()'s 32 partial sums as four 8-lane accumulators, the same
+// halving tree (w = 16: a0 + a2, a1 + a3; w = 8: their sum; then within the vector) and the
+// tail added last, so the same bits as dot() and dot_avx512.
+GLSS_AVX2 inline float dot_avx2(const float* __restrict x, const float* __restrict y,
+                                int64_t n) {
+  __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+  int64_t i = 0;
+  for (; i + 32 <= n; i += 32) {
+    a0 = _mm256_add_ps(a0, _mm256_mul_ps(_mm256_loadu_ps(x + i), _mm256_loadu_ps(y + i)));
+    a1 = _mm256_add_ps(a1,
+                       _mm256_mul_ps(_mm256_loadu_ps(x + i + 8), _mm256_loadu_ps(y + i + 8)));
+    a2 = _mm256_add_ps(a2,
+                       _mm256_mul_ps(_mm256_loadu_ps(x + i + 16), _mm256_loadu_ps(y + i + 16)));
+    a3 = _mm256_add_ps(a3,
+                       _mm256_mul_ps(_mm256_loadu_ps(x + i + 24), _mm256_loadu_ps(y + i + 24)));
+  }
+  float tail = 0;
+  for (; i < n; ++i) tail += x[i] * y[i];
+  const __m256 h = _mm256_add_ps(_mm256_add_ps(a0, a2), _mm256_add_ps(a1, a3));   // w = 8
+  const __m128 h2 = _mm_add_ps(_mm256_castps256_ps128(h), _mm256_extractf128_ps(h, 1));
+  const __m128 h3 = _mm_add_ps(h2, _mm_movehl_ps(h2, h2));                         // w = 2
+  return (_mm_cvtss_f32(h3) + _mm_cvtss_f32(_mm_shuffle_ps(h3, h3, 1))) + tail;
+}
+#endif
+
 template <int kIsa, typename T>
 GLSS_INLINE T dot_isa(const T* __restrict x, const T* __restrict y, int64_t n) {
 #ifdef GLSS_X86_DISPATCH
   if constexpr (kIsa == kIsaAvx512 && std::is_same_v<T, float>) return dot_avx512(x, y, n);
+  if constexpr (kIsa == kIsaAvx2 && std::is_same_v<T, float>) return dot_avx2(x, y, n);
 #endif
   return dot(x, y, n);
 }
@@ -371,6 +489,11 @@ GLSS_INLINE void forward_band_impl(const FwdCtx<scalar_t>& ctx, int64_t band,
 #ifdef GLSS_X86_DISPATCH
   if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
     store_band_avx512(acc, C, out, W, HW, th, bn.tiles_x);
+    GLSS_PROF_ADD(kStore, t_store);
+    return;
+  }
+  if constexpr (kIsa == kIsaAvx2 && std::is_same_v<scalar_t, float>) {
+    store_band_avx2(acc, C, out, W, HW, th, bn.tiles_x);
     GLSS_PROF_ADD(kStore, t_store);
     return;
   }
@@ -566,6 +689,12 @@ GLSS_INLINE void backward_band_impl(const BwdCtx<scalar_t>& ctx, int64_t band,
   if constexpr (kIsa == kIsaAvx512 && std::is_same_v<scalar_t, float>) {
     if (ctx.gs3 == 1) {
       load_band_avx512(src, ctx.gs1, ctx.gs2, C, G, W, th, tiles_x, sc.need.data());
+      loaded = true;
+    }
+  }
+  if constexpr (kIsa == kIsaAvx2 && std::is_same_v<scalar_t, float>) {
+    if (ctx.gs3 == 1) {
+      load_band_avx2(src, ctx.gs1, ctx.gs2, C, G, W, th, tiles_x, sc.need.data());
       loaded = true;
     }
   }
