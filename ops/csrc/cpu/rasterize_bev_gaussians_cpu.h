@@ -250,44 +250,58 @@ struct Binning {
   std::vector<int32_t> gauss_tiles;  // per Gaussian index: how many tiles its spans touch
 };
 
-// The work of fill_row_spans for Gaussians [i0, i1); off[i] is Gaussian i's first row slot.
-template <typename scalar_t>
+// The row kernel of the span table: for n rows with centre offsets ys[j] (dy, already
+// rounded to scalar_t as the tile loops compute it) the columns row_columns() gives, clipped
+// to [c0, c1]: the same operations in the same order (the clamps of fast_ceil_lo /
+// fast_floor_hi, then exact ceil / floor), so the same spans; empty rows get lo > hi.
+struct SpanRows {
+  double mx, slope, h0, h1;
+  int32_t c0, c1;
+};
+GLSS_HOT_INLINE void span_rows_scalar(const SpanRows& q, const double* __restrict ys, int32_t n,
+                                      int32_t* __restrict lo_out, int32_t* __restrict hi_out) {
+  for (int32_t j = 0; j < n; ++j) {
+    const double y = ys[j];
+    const double hw2 = q.h0 - q.h1 * y * y;
+    const bool ok = hw2 >= 0;
+    const double hw = std::sqrt(ok ? hw2 : 0.0);
+    const double xc = q.slope * y;
+    const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
+    double a = q.mx + (xc - hw - pad) - 0.5, b = q.mx + (xc + hw + pad) - 0.5;
+    a = a > -1e9 ? (a < 1e9 ? a : 1e9) : -1e9;  // NaN -> -1e9
+    b = b < 1e9 ? (b > -1e9 ? b : -1e9) : 1e9;  // NaN -> +1e9
+    const int32_t lo = std::max(q.c0, static_cast<int32_t>(std::ceil(a)));
+    const int32_t hi = std::min(q.c1, static_cast<int32_t>(std::floor(b)));
+    lo_out[j] = lo;
+    hi_out[j] = ok ? hi : lo - 1;
+  }
+}
+struct SpanRowsScalar {
+  void operator()(const SpanRows& q, const double* ys, int32_t n, int32_t* lo,
+                  int32_t* hi) const {
+    span_rows_scalar(q, ys, n, lo, hi);
+  }
+};
+
+// The work of fill_row_spans for Gaussians [i0, i1); off[i] is Gaussian i's first row slot;
+// rows(q, ys, n, lo, hi) is span_rows_scalar or an ISA version of it.
+template <typename scalar_t, typename Rows = SpanRowsScalar>
 GLSS_HOT_INLINE void fill_row_spans_range(std::vector<Splat<scalar_t>>& splats,
                                           std::vector<uint8_t>& keep, const int64_t* off,
-                                          Binning& bn, int64_t i0, int64_t i1) {
+                                          Binning& bn, int64_t i0, int64_t i1,
+                                          Rows rows = Rows()) {
   const scalar_t half = static_cast<scalar_t>(0.5);
   std::vector<int32_t> los, his;
+  std::vector<double> dys;
   for (int64_t i = i0; i < i1; ++i) {
     if (!keep[i]) continue;
     Splat<scalar_t>& s = splats[i];
     const int32_t nr = s.r1 - s.r0 + 1;
-    if (static_cast<int32_t>(los.size()) < nr) los.resize(nr), his.resize(nr);
-    // row_columns(s, dy, c0, c1) for every row of the box, written without branches so that
-    // the compiler vectorises it across rows: the same operations in the same order (the
-    // clamps of fast_ceil_lo / fast_floor_hi, then exact ceil / floor), so the same spans.
-    {
-      const scalar_t my = s.my;
-      const double mx = s.mx, slope = s.slope, h0 = s.h0, h1 = s.h1;
-      const int32_t r0 = s.r0, c0 = s.c0, c1 = s.c1;
-      int32_t* __restrict lo_out = los.data();
-      int32_t* __restrict hi_out = his.data();
-      for (int32_t j = 0; j < nr; ++j) {
-        // The dy of the tile loops, so the spans are the pixels they would test.
-        const double y = static_cast<scalar_t>(r0 + j) + half - my;
-        const double hw2 = h0 - h1 * y * y;
-        const bool ok = hw2 >= 0;
-        const double hw = std::sqrt(ok ? hw2 : 0.0);
-        const double xc = slope * y;
-        const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
-        double a = mx + (xc - hw - pad) - 0.5, b = mx + (xc + hw + pad) - 0.5;
-        a = a > -1e9 ? (a < 1e9 ? a : 1e9) : -1e9;  // NaN -> -1e9
-        b = b < 1e9 ? (b > -1e9 ? b : -1e9) : 1e9;  // NaN -> +1e9
-        const int32_t lo = std::max(c0, static_cast<int32_t>(std::ceil(a)));
-        const int32_t hi = std::min(c1, static_cast<int32_t>(std::floor(b)));
-        lo_out[j] = lo;
-        hi_out[j] = ok ? hi : lo - 1;
-      }
-    }
+    if (static_cast<int32_t>(los.size()) < nr) los.resize(nr), his.resize(nr), dys.resize(nr);
+    // The dy of the tile loops (in scalar_t), so the spans are the pixels they would test.
+    for (int32_t j = 0; j < nr; ++j) dys[j] = static_cast<scalar_t>(s.r0 + j) + half - s.my;
+    rows(SpanRows{static_cast<double>(s.mx), s.slope, s.h0, s.h1, s.c0, s.c1}, dys.data(), nr,
+         los.data(), his.data());
     int32_t* sp = bn.row_spans.data() + 2 * off[i];
     int32_t first = -1, last = -1, tiles = 0;
     int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;  // of the current band

@@ -871,10 +871,60 @@ GLSS_AVX2 void spans_range_avx2(std::vector<Splat<scalar_t>>& sp, std::vector<ui
                                 const int64_t* off, Binning& bn, int64_t i0, int64_t i1) {
   fill_row_spans_range(sp, keep, off, bn, i0, i1);
 }
+// span_rows_scalar eight rows at a time: the same IEEE operations in the same order, the
+// clamps as masked blends (NaN takes the same side), ceil / floor by roundscale, so the same
+// spans.
+GLSS_AVX512 void span_rows_avx512(const SpanRows& q, const double* __restrict ys, int32_t n,
+                                  int32_t* __restrict lo_out, int32_t* __restrict hi_out) {
+  const __m512d mx = _mm512_set1_pd(q.mx), slope = _mm512_set1_pd(q.slope);
+  const __m512d h0 = _mm512_set1_pd(q.h0), h1 = _mm512_set1_pd(q.h1);
+  const __m512d zero = _mm512_setzero_pd(), one = _mm512_set1_pd(1.0);
+  const __m512d tiny = _mm512_set1_pd(1e-6), half = _mm512_set1_pd(0.5);
+  const __m512d big = _mm512_set1_pd(1e9), nbig = _mm512_set1_pd(-1e9);
+  const __m256i c0 = _mm256_set1_epi32(q.c0), c1 = _mm256_set1_epi32(q.c1);
+  const __m256i ones = _mm256_set1_epi32(1);
+  for (int32_t j = 0; j < n; j += 8) {
+    const __mmask8 live = static_cast<__mmask8>(n - j >= 8 ? 0xff : (1u << (n - j)) - 1u);
+    const __m512d y = _mm512_maskz_loadu_pd(live, ys + j);
+    const __m512d hw2 = _mm512_sub_pd(h0, _mm512_mul_pd(_mm512_mul_pd(h1, y), y));
+    const __mmask8 ok = _mm512_cmp_pd_mask(hw2, zero, _CMP_GE_OQ);
+    const __m512d hw = _mm512_sqrt_pd(_mm512_maskz_mov_pd(ok, hw2));
+    const __m512d xc = _mm512_mul_pd(slope, y);
+    const __m512d pad =
+        _mm512_mul_pd(tiny, _mm512_add_pd(_mm512_add_pd(one, _mm512_abs_pd(xc)), hw));
+    __m512d a = _mm512_sub_pd(_mm512_add_pd(mx, _mm512_sub_pd(_mm512_sub_pd(xc, hw), pad)), half);
+    __m512d b = _mm512_sub_pd(_mm512_add_pd(mx, _mm512_add_pd(_mm512_add_pd(xc, hw), pad)), half);
+    // a > -1e9 ? (a < 1e9 ? a : 1e9) : -1e9, and b < 1e9 ? (b > -1e9 ? b : -1e9) : 1e9
+    const __mmask8 a_gt = _mm512_cmp_pd_mask(a, nbig, _CMP_GT_OQ);
+    const __mmask8 a_lt = _mm512_cmp_pd_mask(a, big, _CMP_LT_OQ);
+    a = _mm512_mask_blend_pd(a_gt, nbig, _mm512_mask_blend_pd(a_lt, big, a));
+    const __mmask8 b_lt = _mm512_cmp_pd_mask(b, big, _CMP_LT_OQ);
+    const __mmask8 b_gt = _mm512_cmp_pd_mask(b, nbig, _CMP_GT_OQ);
+    b = _mm512_mask_blend_pd(b_lt, big, _mm512_mask_blend_pd(b_gt, nbig, b));
+    const __m256i ca = _mm512_cvttpd_epi32(
+        _mm512_roundscale_pd(a, _MM_FROUND_TO_POS_INF | _MM_FROUND_NO_EXC));
+    const __m256i fb = _mm512_cvttpd_epi32(
+        _mm512_roundscale_pd(b, _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC));
+    const __m256i lo = _mm256_max_epi32(c0, ca);
+    const __m256i hi =
+        _mm256_mask_blend_epi32(ok, _mm256_sub_epi32(lo, ones), _mm256_min_epi32(c1, fb));
+    _mm256_mask_storeu_epi32(lo_out + j, live, lo);
+    _mm256_mask_storeu_epi32(hi_out + j, live, hi);
+  }
+}
+struct SpanRowsAvx512 {
+  void operator()(const SpanRows& q, const double* ys, int32_t n, int32_t* lo,
+                  int32_t* hi) const {
+    if (n < 4)  // short boxes (the sharp case): a full 8-lane pass costs more (same bits)
+      span_rows_scalar(q, ys, n, lo, hi);
+    else
+      span_rows_avx512(q, ys, n, lo, hi);
+  }
+};
 template <typename scalar_t>
 GLSS_AVX512 void spans_range_avx512(std::vector<Splat<scalar_t>>& sp, std::vector<uint8_t>& keep,
                                     const int64_t* off, Binning& bn, int64_t i0, int64_t i1) {
-  fill_row_spans_range(sp, keep, off, bn, i0, i1);
+  fill_row_spans_range(sp, keep, off, bn, i0, i1, SpanRowsAvx512());
 }
 #endif
 
