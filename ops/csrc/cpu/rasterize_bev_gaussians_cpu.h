@@ -106,7 +106,8 @@ struct Splat {
 // Columns (or rows) whose centre p = i + 0.5 satisfies |p - m| <= rad exactly as the kernels
 // and the reference evaluate it in scalar_t; clipped to [0, n - 1]. Empty: lo > hi.
 template <typename scalar_t>
-GLSS_HOT_INLINE void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo, int32_t& hi) {
+GLSS_HOT_INLINE void footprint_range(scalar_t m, scalar_t rad, int64_t n, int32_t& lo,
+                                     int32_t& hi) {
   const double lo_d = std::ceil(static_cast<double>(m) - rad - 0.5) - 1.0;
   const double hi_d = std::floor(static_cast<double>(m) + rad - 0.5) + 1.0;
   if (!(hi_d >= 0.0) || !(lo_d <= static_cast<double>(n - 1))) {
@@ -216,23 +217,6 @@ GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, con
   return true;
 }
 
-// Columns of row offset dy (= row centre - mean) that can pass the 1/255 cut, intersected
-// into [lo, hi].
-template <typename scalar_t>
-GLSS_HOT_INLINE void row_columns(const Splat<scalar_t>& s, scalar_t dy, int32_t& lo, int32_t& hi) {
-  const double y = dy;
-  const double hw2 = s.h0 - s.h1 * y * y;
-  if (!(hw2 >= 0)) {
-    hi = lo - 1;
-    return;
-  }
-  const double hw = std::sqrt(hw2);
-  const double xc = s.slope * y;
-  // Pad for the rounding of this double evaluation (the math above is already widened).
-  const double pad = 1e-6 * (1.0 + std::abs(xc) + hw);
-  clip_by_interval(s.mx, xc - hw - pad, xc + hw + pad, lo, hi);
-}
-
 // Tile binning of the preprocessed Gaussians.
 struct Binning {
   int64_t tiles_x = 0, tiles_y = 0, num_tiles = 0;
@@ -243,17 +227,19 @@ struct Binning {
   std::vector<int64_t> tile_begin;   // per tile: offset into tile_entries (size num_tiles + 1)
   std::vector<int32_t> tile_entries; // per tile, its entries (entry ids) in traversal order
   // Per kept Gaussian and row of its box, the columns [lo, hi] that can pass the 1/255 cut
-  // (row_columns; lo > hi: none), two int32 per row from Splat::span_off. Computed once per
+  // (span_rows_scalar; lo > hi: none), two int32 per row from Splat::span_off. Computed once per
   // call, so neither the binning nor the tile loops of forward and backward evaluate the
   // ellipse again; every pass visits exactly these pixels.
   std::vector<int32_t> row_spans;
   std::vector<int32_t> gauss_tiles;  // per Gaussian index: how many tiles its spans touch
 };
 
-// The row kernel of the span table: for n rows with centre offsets ys[j] (dy, already
-// rounded to scalar_t as the tile loops compute it) the columns row_columns() gives, clipped
-// to [c0, c1]: the same operations in the same order (the clamps of fast_ceil_lo /
-// fast_floor_hi, then exact ceil / floor), so the same spans; empty rows get lo > hi.
+// The row kernel of the span table. On the row with centre offset y = dy (rounded to scalar_t
+// as the tile loops compute it) the widened cut ellipse spans dx in slope y +- sqrt(h0 -
+// h1 y^2); the columns whose centres lie in that interval, padded by 1e-6 (1 + |xc| + hw)
+// for the rounding of this double evaluation, clipped to [c0, c1]; lo > hi where the row
+// misses the ellipse. Non-finite values fall to the side that keeps the box (the clamps to
+// +-1e9). Every ISA version must perform these operations in this order (same spans).
 struct SpanRows {
   double mx, slope, h0, h1;
   int32_t c0, c1;
