@@ -228,10 +228,11 @@ from test_rasterize_cpu_paths import elongated_gaussians
 _extension.ensure_loaded()
 op = torch.ops.gaussian_lss
 results = []
-# C = 1, 17 and 40: the AVX-512 write-out/gather's 16-channel blocks and their tails; a
-# 37-column grid: partial right-edge tiles; float32 and float64, both blends.
+# C = 1, 17 and 40: the write-out/gather's 16- (AVX-512) and 8-channel (AVX2) blocks and
+# their tails, and the dot's 32-element steps and tail; 96 and 128 (the models' C): whole
+# blocks only; a 37-column grid: partial right-edge tiles; float32 and float64, both blends.
 for dtype, C in ((torch.float32, 1), (torch.float32, 17), (torch.float32, 40),
-                 (torch.float64, 17)):
+                 (torch.float32, 96), (torch.float32, 128), (torch.float64, 17)):
     m, c, f, o, b = elongated_gaussians(120, C, 35, 37, 2, dtype=dtype, seed=C)
     for blend in ('alpha', 'sum'):
         out, t, n = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
