@@ -21,17 +21,8 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
-
-
-def _tool_utils():
-    """``tools/analysis/tool_utils.py`` (the code train.py and test.py share), imported by path."""
-    analysis = str(REPO_ROOT / 'tools' / 'analysis')
-    sys.path.insert(0, analysis)
-    try:
-        import tool_utils
-    finally:
-        sys.path.remove(analysis)
-    return tool_utils
+sys.path.insert(0, str(REPO_ROOT / 'tools' / 'analysis'))
+import tool_utils  # noqa: E402  (the code train.py and test.py share)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -60,11 +51,11 @@ def main(argv: list[str] | None = None) -> dict:
 
     if not osp.isfile(args.checkpoint):
         raise FileNotFoundError(f'checkpoint file not found: {args.checkpoint}')
-    cfg = _tool_utils().runner_config(args.config, args.launcher, args.cfg_options,
+    cfg = tool_utils.runner_config(args.config, args.launcher, args.cfg_options,
                                       args.work_dir)
     cfg.load_from = args.checkpoint
     # --launcher pytorch without CUDA: gloo process group and CPU DDP
-    _tool_utils().setup_cpu_distributed(cfg)
+    tool_utils.setup_cpu_distributed(cfg)
     runner = Runner.from_cfg(cfg) if 'runner_type' not in cfg else RUNNERS.build(cfg)
     metrics = runner.test()
     metrics = {k: float(v) for k, v in metrics.items()}

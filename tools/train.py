@@ -25,6 +25,8 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
+sys.path.insert(0, str(REPO_ROOT / 'tools' / 'analysis'))
+import tool_utils  # noqa: E402  (the code train.py and test.py share)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -60,7 +62,7 @@ def build_cfg(args: argparse.Namespace):
     """The config with the command-line overrides applied."""
     from mmengine.logging import print_log
 
-    cfg = _tool_utils().runner_config(args.config, args.launcher, args.cfg_options,
+    cfg = tool_utils.runner_config(args.config, args.launcher, args.cfg_options,
                                       args.work_dir)
     if args.amp:
         if cfg.optim_wrapper.get('type', 'OptimWrapper') == 'AmpOptimWrapper':
@@ -87,21 +89,10 @@ def build_cfg(args: argparse.Namespace):
     return cfg
 
 
-def _tool_utils():
-    """``tools/analysis/tool_utils.py`` (the code train.py and test.py share), imported by path."""
-    analysis = str(REPO_ROOT / 'tools' / 'analysis')
-    sys.path.insert(0, analysis)
-    try:
-        import tool_utils
-    finally:
-        sys.path.remove(analysis)
-    return tool_utils
-
-
 def _cpu_distributed(cfg) -> None:
     """``--launcher pytorch`` without CUDA: gloo process group and CPU DDP (see
     ``tools/analysis/tool_utils.setup_cpu_distributed``)."""
-    _tool_utils().setup_cpu_distributed(cfg)
+    tool_utils.setup_cpu_distributed(cfg)
 
 
 def main(argv: list[str] | None = None):

@@ -16,6 +16,7 @@ import ops
 from ops import _extension
 from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
 from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+from op_test_utils import assert_same_bits_across_thread_counts
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
                                 reason='ops._C is not built (python setup.py build_ext --inplace)')
@@ -321,18 +322,8 @@ def test_float32_wide_channels_and_partial_tiles(blend):
 def test_deterministic_across_thread_counts():
     m, c, f, o, b = random_gaussians(400, 32, 48, 48, batch=2, dtype=torch.float32, seed=7)
     cot = torch.randn(2, 32, 48, 48, generator=torch.Generator().manual_seed(2))
-    results = []
-    threads = torch.get_num_threads()
-    try:
-        for n in (1, max(2, threads)):
-            torch.set_num_threads(n)
-            leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
-            out = rasterize_bev_gaussians(*leaves, b, 2, 48, 48)
-            results.append([out] + list(torch.autograd.grad(out, leaves, cot)))
-    finally:
-        torch.set_num_threads(threads)
-    for a, r in zip(*results):
-        assert torch.equal(a, r)
+    assert_same_bits_across_thread_counts(m, c, f, o, b, 2, 48, 48, cot,
+                                          (1, max(2, torch.get_num_threads())))
 
 
 def _gradcheck_inputs(device):

@@ -24,6 +24,7 @@ import torch
 from ops import _extension
 from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
 from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+from op_test_utils import assert_same_bits_across_thread_counts
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
                                 reason='ops._C is not built (python setup.py build_ext --inplace)')
@@ -172,18 +173,8 @@ def test_band_scheduling_deterministic_across_thread_counts():
     # one and several threads.
     m, c, f, o, b = elongated_gaussians(200, 20, 64, 50, 3, dtype=torch.float32, seed=10)
     cot = torch.randn(3, 20, 64, 50, generator=torch.Generator().manual_seed(11))
-    threads = torch.get_num_threads()
-    results = []
-    try:
-        for n in (1, max(3, threads)):
-            torch.set_num_threads(n)
-            leaves = [t.clone().requires_grad_() for t in (m, c, f, o)]
-            out = rasterize_bev_gaussians(*leaves, b, 3, 64, 50)
-            results.append([out] + list(torch.autograd.grad(out, leaves, cot)))
-    finally:
-        torch.set_num_threads(threads)
-    for a, r in zip(*results):
-        assert torch.equal(a, r)
+    assert_same_bits_across_thread_counts(m, c, f, o, b, 3, 64, 50, cot,
+                                          (1, max(3, torch.get_num_threads())))
 
 
 def test_backward_reuses_forward_preparation_only_for_identical_inputs():
