@@ -12,7 +12,8 @@ untrained network) and "sharp" (a peaked p, a trained one).
 Measured in the same run: our op (forward, backward), the PyTorch reference, and LSS-style
 sum-pooling of the same features lifted at the 64 depth bins (645,120 points, index_add_),
 plus the memory bandwidth of a large tensor copy and the bytes the op must move, giving the
-bandwidth floor and our time / floor.
+bandwidth floor and our time / floor, and the (pixel, Gaussian) pairs that pass the 1/255
+cut (dense count: the compositing work no kernel can skip at that grid).
 
 Usage (from the repo root):
     PYTHONPATH=. python tools/benchmarks/benchmark_rasterize.py [--device cuda]
@@ -194,6 +195,36 @@ def op_bytes(n: int, c: int, grid: int, backward: bool) -> int:
     return image + inputs + state + n * (2 + 3 + c + 1) * elt    # grad_out in, grads out
 
 
+def count_pairs(means: torch.Tensor, covs: torch.Tensor, opac: torch.Tensor, grid: int,
+                tile: int = 16) -> int:
+    """(pixel, Gaussian) pairs inside the footprint with alpha >= 1/255, by dense evaluation
+    per tile (before the T < 1e-4 stop): the work the op cannot avoid at this grid."""
+    sxx, sxy, syy = covs.unbind(1)
+    det = sxx * syy - sxy * sxy
+    a, b, cc = syy / det, -sxy / det, sxx / det
+    lam = 0.5 * (sxx + syy) + torch.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+    rad = torch.ceil(3.0 * torch.sqrt(lam))
+    centres = torch.arange(grid, dtype=means.dtype, device=means.device) + 0.5
+    total = 0
+    for y0 in range(0, grid, tile):
+        py = centres[y0:y0 + tile]
+        for x0 in range(0, grid, tile):
+            px = centres[x0:x0 + tile]
+            near = ((means[:, 0] + rad >= px[0]) & (means[:, 0] - rad <= px[-1]) &
+                    (means[:, 1] + rad >= py[0]) & (means[:, 1] - rad <= py[-1]))
+            i = near.nonzero().squeeze(1)
+            if i.numel() == 0:
+                continue
+            x, y = torch.meshgrid(px, py, indexing='xy')
+            dx = x.reshape(-1, 1) - means[i, 0]
+            dy = y.reshape(-1, 1) - means[i, 1]
+            inside = (dx.abs() <= rad[i]) & (dy.abs() <= rad[i])
+            power = -0.5 * (a[i] * dx * dx + 2 * b[i] * dx * dy + cc[i] * dy * dy)
+            alpha = torch.clamp(opac[i] * torch.exp(power), max=0.99)
+            total += int(((alpha >= 1 / 255) & inside).sum())
+    return total
+
+
 def run_case(case: str, inp: dict, grids, device, repeats, with_ref, with_lss, bw) -> list:
     rows = []
     n, c = inp['features'].shape
@@ -210,6 +241,8 @@ def run_case(case: str, inp: dict, grids, device, repeats, with_ref, with_lss, b
         row = dict(case=case, grid=f'{grid}x{grid}', fwd_ms=fwd, bwd_ms=bwd)
         nz = (out.detach().abs().sum(1) > 0).float().mean().item()
         row['covered'] = nz
+        with torch.no_grad():
+            row['pairs'] = count_pairs(args[0], args[1], args[3], grid)
         if with_ref:
             rcall = lambda: rasterize_bev_gaussians_reference(  # noqa: E731
                 *leaves, args[4], 1, grid, grid)
@@ -241,7 +274,7 @@ def run_case(case: str, inp: dict, grids, device, repeats, with_ref, with_lss, b
     if len(grids) > 1:
         tot = dict(case=case, grid='+'.join(str(g) for g in grids))
         for key in rows[0]:
-            if key.endswith('_ms') or key.endswith('_MB'):
+            if key.endswith('_ms') or key.endswith('_MB') or key == 'pairs':
                 tot[key] = sum(r[key] for r in rows if key in r)
         rows.append(tot)
     return rows
@@ -254,7 +287,8 @@ COLUMNS = [('case', 'case', '{}'), ('grid', 'grid', '{}'),
            ('ref_fwd_ms', 'ref fwd ms', '{:.0f}'), ('ref_bwd_ms', 'ref bwd ms', '{:.0f}'),
            ('lss_fwd_ms', 'LSS pool fwd ms', '{:.1f}'), ('lss_bwd_ms', 'LSS pool bwd ms', '{:.1f}'),
            ('fwd_MB', 'fwd MB', '{:.1f}'), ('bwd_MB', 'bwd MB', '{:.1f}'),
-           ('covered', 'px covered', '{:.0%}'), ('ref_max_abs_diff', 'max |op-ref|', '{:.1e}')]
+           ('covered', 'px covered', '{:.0%}'), ('pairs', 'pairs', '{:,}'),
+           ('ref_max_abs_diff', 'max |op-ref|', '{:.1e}')]
 
 
 def to_markdown(rows: list) -> str:
