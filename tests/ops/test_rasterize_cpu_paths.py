@@ -218,7 +218,7 @@ sys.path.insert(0, sys.argv[2])
 from test_rasterize_cpu_paths import elongated_gaussians
 _extension.ensure_loaded()
 op = torch.ops.gaussian_lss
-results = []
+results = [op._cpu_kernel_isa()]
 # C = 1, 17 and 40: the write-out/gather's 16- (AVX-512) and 8-channel (AVX2) blocks and
 # their tails, and the dot's 32-element steps and tail; 96 and 128 (the models' C): whole
 # blocks only; a 37-column grid: partial right-edge tiles; float32 and float64, both blends.
@@ -245,12 +245,18 @@ def _run_isa(isa: str, out: Path) -> subprocess.CompletedProcess:
 def test_isa_variants_give_identical_bits(tmp_path):
     # Every per-ISA variant (tile loops, write-out, gather, preparation) must give the same
     # bits; GAUSSIAN_LSS_CPU_ISA lowers the variant so that this machine runs each one it can.
-    runs = {}
+    runs, ran = {}, {}
     for isa in ('avx512', 'avx2', 'base'):
         path = tmp_path / f'{isa}.pt'
         proc = _run_isa(isa, path)
         assert proc.returncode == 0, proc.stderr[-2000:]
-        runs[isa] = torch.load(path)
+        ran[isa], *runs[isa] = torch.load(path)
+    # The override lowers the choice, never raises it: each run used the lower of what it
+    # asked for and what the CPU has (the 'avx512' run reports the latter).
+    order = ('base', 'avx2', 'avx512')
+    for isa in order:
+        expected = order[min(order.index(isa), order.index(ran['avx512']))]
+        assert ran[isa] == expected, (isa, ran)
     for isa in ('avx2', 'base'):
         for case, (got, ref) in enumerate(zip(runs[isa], runs['avx512'])):
             for k, (a, r) in enumerate(zip(got, ref)):

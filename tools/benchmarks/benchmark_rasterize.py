@@ -341,6 +341,8 @@ def main(argv=None) -> int:
         r['fwd_x_floor'] = r['fwd_ms'] / r['fwd_floor_ms']
         r['bwd_x_floor'] = r['bwd_ms'] / r['bwd_floor_ms']
     stat = 'min thread CPU time' if args.timer == 'thread' else 'median wall time'
+    if device.type == 'cpu':  # the ISA variant of the CPU kernels (GAUSSIAN_LSS_CPU_ISA)
+        machine += f', kernels {torch.ops.gaussian_lss._cpu_kernel_isa()}'
     header = (f'device: {device} ({machine}); torch {torch.__version__}; copy bandwidth '
               f'{bw:.1f} GB/s; N = {6 * FEAT_H * FEAT_W}, C = {args.channels}, B = 1; rig: '
               f'{source}; {stat} of {args.repeats} (reference: {max(1, args.repeats // 10)})')

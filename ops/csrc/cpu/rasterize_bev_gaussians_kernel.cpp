@@ -755,15 +755,16 @@ GLSS_AVX512 void backward_band_avx512(const BwdCtx<scalar_t>& c, int64_t t,
 // GAUSSIAN_LSS_CPU_ISA=avx512|avx2|base (read once per process): every variant gives the same
 // bits, and the override lets one machine test the variants it would not pick itself.
 Isa detect_isa() {
-#ifdef GLSS_X86_DISPATCH
   static const Isa isa = [] {
-    __builtin_cpu_init();
     Isa best = kIsaBase;
+#ifdef GLSS_X86_DISPATCH
+    __builtin_cpu_init();
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
         __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq"))
       best = kIsaAvx512;
     else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
       best = kIsaAvx2;
+#endif
     const char* env = std::getenv("GAUSSIAN_LSS_CPU_ISA");
     if (env == nullptr || *env == '\0') return best;
     const std::string want(env);
@@ -773,9 +774,6 @@ Isa detect_isa() {
     return std::min(asked, best);
   }();
   return isa;
-#else
-  return kIsaBase;
-#endif
 }
 
 template <typename scalar_t, bool kAlpha>
@@ -1234,6 +1232,18 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
 TORCH_LIBRARY_IMPL(gaussian_lss, CPU, m) {
   m.impl("rasterize_bev_gaussians_forward", TORCH_FN(forward_cpu));
   m.impl("rasterize_bev_gaussians_backward", TORCH_FN(backward_cpu));
+}
+
+// Diagnostic: which ISA variant this process's CPU kernels run ("avx512", "avx2" or "base",
+// after GAUSSIAN_LSS_CPU_ISA), so tests and benchmarks can say what they measured.
+TORCH_LIBRARY_FRAGMENT(gaussian_lss, m) {
+  m.def("_cpu_kernel_isa() -> str", []() -> std::string {
+    switch (detect_isa()) {
+      case kIsaAvx512: return "avx512";
+      case kIsaAvx2: return "avx2";
+      default: return "base";
+    }
+  });
 }
 
 }  // namespace cpu
