@@ -15,7 +15,9 @@ def _is_compiling() -> bool:
     compiler = getattr(torch, 'compiler', None)  # torch >= 2.3
     if compiler is not None and hasattr(compiler, 'is_compiling'):
         return compiler.is_compiling()
-    return torch._dynamo.is_compiling()
+    # torch 2.1: dynamo folds this one to True while tracing; unlike torch._dynamo's own, it
+    # does not import dynamo (~1 s) on an eager caller's first call
+    return torch._utils.is_compiling()
 
 
 def _check_inputs(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
