@@ -38,6 +38,29 @@ def _extract_state_dict(ckpt: dict, path: str) -> dict:
     return state
 
 
+def _truncate_after_last_output(model: torch.nn.Module) -> int:
+    """Drop the blocks after the deepest returned level; returns how many were dropped.
+
+    timm's ``FeatureListNet`` (ResNet, RegNet, ...) already stops at the last returned layer,
+    but ``EfficientNetFeatures`` builds and runs every block: for ``efficientnet_b4`` with
+    ``out_indices=(2, 3)`` its stride-32 stages 5-6 (13.1 M of 16.7 M parameters) would be
+    computed and never used, and DDP with ``find_unused_parameters=False`` stops at the second
+    iteration on parameters that got no gradient. Cutting them gives the authors' network
+    (blocks 0-21 of EfficientNet-B4).
+    """
+    stage_out = getattr(model, '_stage_out_idx', None)
+    blocks = getattr(model, 'blocks', None)
+    if not stage_out or not isinstance(blocks, torch.nn.Sequential) or \
+            getattr(model, 'feature_hooks', None) is not None:
+        return 0
+    # forward appends the output of blocks[i] when i + 1 is in _stage_out_idx (0 = the stem)
+    keep = max(stage_out)
+    dropped = len(blocks) - keep
+    if dropped > 0:
+        model.blocks = blocks[:keep]
+    return max(dropped, 0)
+
+
 @MODELS.register_module()
 class GaussianLSSTimmBackbone(BaseModule):
     """A timm model with ``features_only=True``: forward returns a tuple of feature maps.
@@ -80,6 +103,7 @@ class GaussianLSSTimmBackbone(BaseModule):
             kwargs['drop_path_rate'] = drop_path_rate
         self.model = timm.create_model(model_name, pretrained=False, features_only=True,
                                        out_indices=tuple(out_indices), **kwargs)
+        self.num_truncated_blocks = _truncate_after_last_output(self.model)
         self.model_name = model_name
         self.out_indices = tuple(out_indices)
         self.out_channels = tuple(self.model.feature_info.channels())
@@ -95,8 +119,10 @@ class GaussianLSSTimmBackbone(BaseModule):
         ckpt = torch.load(self.checkpoint, map_location='cpu')
         state = _extract_state_dict(ckpt, self.checkpoint)
         own = self.model.state_dict()
-        # features_only models drop the head (conv_head, classifier / fc): ignore those keys.
+        # features_only models drop the head (conv_head, classifier / fc) and the blocks after
+        # the deepest returned level: those keys of a full-model checkpoint are not used.
         usable = {k: v for k, v in state.items() if k in own}
+        unused = len(state) - len(usable)
         if not usable:
             raise ValueError(f'GaussianLSSTimmBackbone: no key of {self.checkpoint} matches '
                              f'timm {self.model_name!r} (first keys: {list(state)[:3]})')
@@ -108,7 +134,9 @@ class GaussianLSSTimmBackbone(BaseModule):
         self.model.load_state_dict(usable, strict=False)
         MMLogger.get_current_instance().info(
             f'GaussianLSSTimmBackbone: loaded {len(usable)} tensors from {self.checkpoint}'
-            + (f'; missing {len(missing)} (e.g. {missing[:3]})' if missing else ''))
+            + (f'; missing {len(missing)} (e.g. {missing[:3]})' if missing else '')
+            + (f'; {unused} tensors of layers this feature extractor does not have (head, '
+               f'blocks after the last returned level) not used' if unused else ''))
 
     def _freeze(self) -> None:
         if self.frozen_stages < 0:
