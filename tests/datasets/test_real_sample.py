@@ -115,6 +115,30 @@ def test_pipeline_on_real_images(real_sample):
     assert len(ds_f[0]['data_samples'].gt_instances_3d.bboxes_3d) == n_pts < 69
 
 
+def _fillpoly_reference(corners: np.ndarray, centres: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The official target rule on the 200 x 200 grid at 0.5 m, box by box on the full grid:
+    OpenCV coordinates (integer = pixel centre), corners rounded, cv2.fillPoly, later boxes
+    overwrite offset and owner. ``corners`` (M, 4, 2) metres in cyclic order, ``centres``
+    (M, 2) metres. Returns seg (H, W), offset (2, H, W) and the owner box index (-1: none)."""
+    import cv2
+
+    seg = np.zeros((200, 200), np.uint8)
+    offset = np.zeros((2, 200, 200))
+    owner = np.full((200, 200), -1)
+    rr, cc = np.mgrid[0:200, 0:200]
+    for k in range(len(corners)):
+        buf = np.zeros((200, 200), np.uint8)
+        a = (corners[k] + 50.0) / 0.5 - 0.5
+        cv2.fillPoly(buf, [np.round(a).astype(np.int32)], 1, cv2.LINE_8)
+        m = buf > 0
+        o = (centres[k] + 50.0) / 0.5 - 0.5
+        seg[m] = 1
+        offset[0][m] = (o[0] - cc)[m]
+        offset[1][m] = (o[1] - rr)[m]
+        owner[m] = k
+    return seg, offset, owner
+
+
 def test_bev_targets_of_real_boxes(real_sample):
     root, data = real_sample
     pipeline = [dict(type='LoadGaussianLSSAnnotations3D', require_bev_meta=False),
@@ -124,9 +148,27 @@ def test_bev_targets_of_real_boxes(real_sample):
     bev = out['data_samples'].gt_bev
     boxes = out['data_samples'].gt_instances_3d.bboxes_3d
     labels = out['data_samples'].gt_instances_3d.labels_3d.numpy()
-    xy = boxes.gravity_center[:, :2].numpy()
-    area_px = 0.0
-    hit = 0
+    xy = boxes.gravity_center[:, :2].numpy().astype(np.float64)
+    # bottom corners from mmdet3d's own box corners (x0y0, x0y1, x1y1, x1y0: a cycle)
+    corners = boxes.corners.numpy()[:, [0, 3, 7, 4], :2].astype(np.float64)
+    groups = (np.isin(labels, list(VEHICLE_LABELS)), labels == 7)
+    refs = []
+    for group, sel in enumerate(groups):
+        seg, offset, owner = _fillpoly_reference(corners[sel], xy[sel])
+        np.testing.assert_array_equal(bev.seg[group].numpy(), seg)
+        np.testing.assert_allclose(bev.offset[2 * group:2 * group + 2].numpy(), offset,
+                                   atol=1e-4, rtol=0)
+        np.testing.assert_array_equal(bev.visibility[group].numpy(), 4 * seg)
+        # centerness: max of the boxes' Gaussians (sigma 1 pixel) over the whole grid, so
+        # non-zero off the objects too
+        q = np.stack(np.meshgrid(np.arange(200), np.arange(200)), -1) + 0.5  # (u, v)
+        d2 = (((xy[sel] + 50.0) / 0.5)[:, None, None] - q[None]) ** 2
+        want = np.exp(-d2.sum(-1) / 2).max(0)
+        np.testing.assert_allclose(bev.center[group].numpy(), want, atol=1e-6, rtol=0)
+        assert (bev.center[group][bev.seg[group] == 0] > 1e-3).sum() > 2 * sel.sum()
+        refs.append(np.nonzero(sel)[0][owner] * (owner >= 0) - (owner < 0))
+    rough_px = exact_px = 0.0
+    hit = own = 0
     for k in range(len(boxes)):
         group = 0 if labels[k] in VEHICLE_LABELS else 1 if labels[k] == 7 else None
         x, y = xy[k]
@@ -134,15 +176,22 @@ def test_bev_targets_of_real_boxes(real_sample):
             continue
         c, r = int((x + 50) / 0.5), int((y + 50) / 0.5)
         assert bev.seg[group, r, c] == 1, k
-        off = bev.offset[2 * group:2 * group + 2, r, c].numpy()
-        assert np.hypot(*off) <= np.sqrt(0.5) + 1e-5
-        np.testing.assert_allclose(off, [(x + 50) / 0.5 - (c + 0.5), (y + 50) / 0.5 - (r + 0.5)],
-                                   atol=1e-4)
         assert bev.visibility[group, r, c] == 4  # require_bev_meta=False default
+        assert bev.center[group, r, c] > np.exp(-0.5 / 2) - 1e-6
+        if refs[group][r, c] == k:  # not covered by a later box of its group
+            off = bev.offset[2 * group:2 * group + 2, r, c].numpy()
+            assert np.hypot(*off) <= np.sqrt(0.5) + 1e-5
+            np.testing.assert_allclose(
+                off, [(x + 50) / 0.5 - (c + 0.5), (y + 50) / 0.5 - (r + 0.5)], atol=1e-4)
+            own += 1
         if group == 0:
-            area_px += float(boxes.tensor[k, 3] * boxes.tensor[k, 4]) / 0.25
+            # a filled rounded a x b pixel rectangle, boundary included: ~(a + 1)(b + 1)
+            rough_px += float((boxes.tensor[k, 3] / 0.5 + 1) * (boxes.tensor[k, 4] / 0.5 + 1))
+            exact_px += float(boxes.tensor[k, 3] * boxes.tensor[k, 4]) / 0.25
         hit += 1
-    assert hit >= 20
-    # the vehicle mask covers about the boxes' area (no overlap between real vehicles)
-    assert abs(float(bev.seg[0].sum()) - area_px) < 0.1 * area_px
+    assert hit >= 20 and own >= hit - 6
+    # the vehicle mask covers about the boxes' rounded area (no overlap between real vehicles)
+    # and clearly more than their exact area (the boundary pixels)
+    n_vehicle = float(bev.seg[0].sum())
+    assert abs(n_vehicle - rough_px) < 0.1 * rough_px and n_vehicle > 1.2 * exact_px
     assert float(bev.seg.sum()) == float((bev.visibility > 0).sum())

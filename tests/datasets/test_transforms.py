@@ -246,11 +246,192 @@ def test_bev_aug_composes_and_test_mode_identity():
 
 
 # -------------------------------------------------------------------------- BEV targets
-def test_bev_targets_layout_and_values():
+SMALL = BEVGrid((-10.0, -10.0, 10.0, 10.0), 0.5)  # 40 x 40
+
+
+def _bottom_corners(boxes: np.ndarray) -> np.ndarray:
+    """(M, 4, 2) footprint corners from mmdet3d's own box corners, in cyclic order."""
+    lidar = LiDARInstance3DBoxes(torch.as_tensor(np.asarray(boxes, np.float64)[:, :7]),
+                                 origin=(0.5, 0.5, 0.5))
+    c = lidar.corners.numpy()  # (M, 8, 3)
+    out = []
+    for k in range(len(c)):
+        low = c[k][np.argsort(c[k][:, 2])[:4], :2]
+        ang = np.arctan2(*(low - low.mean(0)).T[::-1])
+        out.append(low[np.argsort(ang)])
+    return np.stack(out)
+
+
+def _official_loop(boxes, vis, grid, sigma=1.0):
+    """The official rule written out on the full grid: OpenCV coordinates (integer = pixel
+    centre), corners rounded and filled by cv2.fillPoly, each box overwriting offset and
+    visibility, centerness max of Gaussians over every pixel (float64)."""
+    h, w = grid.shape
+    org = np.array([grid.x_min, grid.y_min])
+    coords = np.stack(np.meshgrid(np.arange(w), np.arange(h)), -1).astype(np.float64)
+    seg = np.zeros((h, w), np.uint8)
+    center = np.zeros((h, w))
+    offset = np.zeros((h, w, 2))
+    vis_map = np.zeros((h, w), np.uint8)
+    buf = np.zeros((h, w), np.uint8)
+    corners = _bottom_corners(boxes)
+    for k in range(len(boxes)):
+        a = (corners[k] - org) / grid.resolution - 0.5
+        o = (np.asarray(boxes[k][:2]) - org) / grid.resolution - 0.5
+        buf.fill(0)
+        cv2.fillPoly(buf, [np.round(a).astype(np.int32)], 1, cv2.LINE_8)
+        m = buf > 0
+        seg[m] = 1
+        off = o - coords
+        offset[m] = off[m]
+        vis_map[m] = vis[k]
+        center = np.maximum(center, np.exp(-(off ** 2).sum(-1) / (2 * sigma ** 2)))
+    return dict(seg=seg, center=center, offset=offset.transpose(2, 0, 1), visibility=vis_map)
+
+
+def _random_boxes(rng, n, grid, size=(0.2, 6.0)):
+    lo, hi = np.array(grid.bev_range[:2]) - 3.0, np.array(grid.bev_range[2:]) + 3.0
+    xy = rng.uniform(lo, hi, (n, 2))  # some centres off the grid, some boxes on its edges
+    lw = rng.uniform(*size, (n, 2))
+    yaw = rng.uniform(-np.pi, np.pi, (n, 1))
+    return np.concatenate([xy, np.zeros((n, 1)), lw, np.ones((n, 1)), yaw], 1)
+
+
+def test_bev_targets_fillpoly_axis_aligned_box_by_hand():
+    # 4 m x 2 m at (0.1, -0.1): u in [16.2, 24.2], v in [17.8, 21.8] (pixel units), i.e.
+    # OpenCV corners (15.7 | 23.7, 17.3 | 21.3) -> rounded (16 | 24, 17 | 21)
+    box = np.array([[0.1, -0.1, 0.0, 4.0, 2.0, 1.5, 0.0]])
+    t = rasterize_bev_targets(box, np.array([3]), SMALL)
+    want = np.zeros((40, 40), np.uint8)
+    want[17:22, 16:25] = 1  # boundary rows/columns included: 5 x 9 pixels
+    np.testing.assert_array_equal(t['seg'], want)
+    # row 17 and column 24 have their centres outside the box: only the boundary rule sets them
+    assert t['seg'][17, 16:25].all() and t['seg'][17:22, 24].all()
+    np.testing.assert_array_equal(t['visibility'], 3 * want)
+    rr, cc = np.mgrid[0:40, 0:40]
+    np.testing.assert_allclose(t['offset'][0], want * (20.2 - (cc + 0.5)), atol=1e-5)
+    np.testing.assert_allclose(t['offset'][1], want * (19.8 - (rr + 0.5)), atol=1e-5)
+    # centerness over the whole grid: also one row below the box, d^2 = 0.3^2 + 2.7^2
+    assert t['center'][19, 20] == pytest.approx(math.exp(-0.09), rel=1e-6)
+    assert t['seg'][22, 20] == 0
+    assert t['center'][22, 20] == pytest.approx(math.exp(-(0.09 + 7.29) / 2), rel=1e-5)
+    assert t['center'][22, 20] > 0.02
+    # 'box' extent: the same values on the box's pixels, 0 elsewhere
+    tb = rasterize_bev_targets(box, np.array([3]), SMALL, center_extent='box')
+    np.testing.assert_array_equal(tb['center'], t['center'] * want)
+    np.testing.assert_array_equal(tb['seg'], t['seg'])
+    # the exact-footprint rule keeps the 4 x 8 pixels whose centres are inside
+    tc = rasterize_bev_targets(box, np.array([3]), SMALL, fill_rule='center_inside')
+    assert tc['seg'].sum() == 32 and tc['seg'][18:22, 16:24].all()
+
+
+def test_bev_targets_fillpoly_rounds_half_to_even():
+    # corners exactly half-way between OpenCV integers: (15.5 | 24.5, 17.5 | 20.5) round as
+    # numpy does, half to even, to (16 | 24, 18 | 20)
+    box = np.array([[0.25, -0.25, 0.0, 4.5, 1.5, 1.0, 0.0]])
+    t = rasterize_bev_targets(box, np.array([1]), SMALL)
+    want = np.zeros((40, 40), np.uint8)
+    want[18:21, 16:25] = 1
+    np.testing.assert_array_equal(t['seg'], want)
+
+
+def test_bev_targets_fillpoly_rotated_diamond_by_hand():
+    # a square turned by 45 deg, centre on pixel (20, 20), corners 5 pixels away along the
+    # axes: OpenCV corners (25, 20), (20, 25), (15, 20), (20, 15); the fill is the L1 ball
+    x = SMALL.x_min + 20.5 * SMALL.resolution
+    side = 2.5 * math.sqrt(2.0)
+    box = np.array([[x, x, 0.0, side, side, 1.0, math.pi / 4]])
+    t = rasterize_bev_targets(box, np.array([2]), SMALL)
+    rr, cc = np.mgrid[0:40, 0:40]
+    want = (np.abs(rr - 20) + np.abs(cc - 20) <= 5).astype(np.uint8)
+    assert want.sum() == 61
+    np.testing.assert_array_equal(t['seg'], want)
+    np.testing.assert_allclose(t['offset'][0], want * (20 - cc), atol=1e-5)
+    np.testing.assert_allclose(t['offset'][1], want * (20 - rr), atol=1e-5)
+    # the same integer corners given straight to cv2.fillPoly
+    direct = np.zeros((40, 40), np.uint8)
+    cv2.fillPoly(direct, [np.array([[25, 20], [20, 25], [15, 20], [20, 15]], np.int32)], 1,
+                 cv2.LINE_8)
+    np.testing.assert_array_equal(t['seg'], direct)
+
+
+@pytest.mark.parametrize('seed,sigma', [(0, 1.0), (1, 1.7), (2, 0.6)])
+def test_bev_targets_fillpoly_match_official_loop(seed, sigma):
+    rng = np.random.default_rng(seed)
+    boxes = _random_boxes(rng, 40, SMALL)
+    vis = rng.integers(1, 5, len(boxes))
+    t = rasterize_bev_targets(boxes, vis, SMALL, sigma=sigma)
+    ref = _official_loop(boxes, vis, SMALL, sigma)
+    np.testing.assert_array_equal(t['seg'], ref['seg'])
+    np.testing.assert_array_equal(t['visibility'], ref['visibility'])
+    np.testing.assert_allclose(t['offset'], ref['offset'], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(t['center'], ref['center'], atol=1e-6, rtol=0)
+    # the case mix is the one meant: overlaps, boxes cut by the grid edge, centres off the grid
+    covered = np.zeros((40, 40), int)
+    for k in range(len(boxes)):
+        covered += _official_loop(boxes[k:k + 1], vis[k:k + 1], SMALL)['seg']
+    assert (covered >= 2).sum() > 20
+    assert (np.abs(boxes[:, :2]) > 10).any(axis=1).sum() >= 3
+    assert t['seg'][[0, -1], :].any() or t['seg'][:, [0, -1]].any()
+    # centerness is non-zero around the boxes, not only on them
+    assert (t['center'][t['seg'] == 0] > 1e-2).sum() > 10
+
+
+def test_bev_targets_grid_centerness_far_from_boxes():
+    # a lone small box: the Gaussian tail beyond the box, and 0 (to float32) far away
+    box = np.array([[0.0, 0.0, 0.0, 0.4, 0.4, 1.0, 0.3]])
+    for sigma in (1.0, 3.0):
+        t = rasterize_bev_targets(box, np.array([1]), SMALL, sigma=sigma)
+        q = SMALL.pixel_centers()
+        d2 = ((q - box[0, :2]) ** 2).sum(-1) / SMALL.resolution ** 2
+        np.testing.assert_allclose(t['center'], np.exp(-d2 / (2 * sigma ** 2)), atol=1e-6,
+                                   rtol=0)
+        assert t['seg'].sum() <= 4
+        assert (t['center'] > 0.1).sum() > (8 if sigma == 1.0 else 100)
+
+
+def test_bev_targets_overlap_fillpoly_last_box_wins():
+    grid = BEVGrid((-10, -10, 10, 10), 0.5)
+    boxes = np.array([[0.0, 0.0, 0, 6.0, 2.0, 1, 0.0], [2.0, 0.0, 0, 2.0, 2.0, 1, 0.0]])
+    # pixel at x = 2.25, y = 0.25: in both boxes, nearer the second box's centre
+    c, r = int((2.25 + 10) / 0.5), int((0.25 + 10) / 0.5)
+    t = rasterize_bev_targets(boxes, np.array([1, 4]), grid)
+    assert t['visibility'][r, c] == 4
+    assert t['offset'][0, r, c] == pytest.approx((2.0 + 10) / 0.5 - (c + 0.5))
+    t = rasterize_bev_targets(boxes[::-1], np.array([4, 1]), grid)
+    assert t['visibility'][r, c] == 1
+    assert t['offset'][0, r, c] == pytest.approx((0.0 + 10) / 0.5 - (c + 0.5))
+    # the exact-footprint rule keeps the nearest centre whatever the order
+    for order in ([0, 1], [1, 0]):
+        tc = rasterize_bev_targets(boxes[order], np.array([1, 4])[order], grid,
+                                   fill_rule='center_inside')
+        assert tc['visibility'][r, c] == 4
+
+
+@pytest.mark.parametrize('fill_rule', ['fillpoly', 'center_inside'])
+def test_bev_targets_sub_pixel_boxes_leave_a_pixel(fill_rule):
+    rng = np.random.default_rng(3)
+    # pedestrians of 0.3 m (0.6 pixel) anywhere, and 0.2 m ones on a pixel centre, whose
+    # four corners round to the same OpenCV point
+    xy = np.concatenate([rng.uniform(-9, 9, (30, 2)),
+                         SMALL.x_min + (rng.integers(2, 38, (10, 2)) + 0.5) * 0.5])
+    size = np.r_[np.full(30, 0.3), np.full(10, 0.2)]
+    for k in range(len(xy)):
+        box = np.array([[xy[k, 0], xy[k, 1], 0, size[k], size[k], 1.7, rng.uniform(-3, 3)]])
+        t = rasterize_bev_targets(box, np.array([2]), SMALL, fill_rule=fill_rule)
+        c, r = (int(v) for v in np.floor(SMALL.metric_to_pixel(xy[k])))
+        assert 1 <= t['seg'].sum() <= 4 and t['seg'][r, c] == 1, k
+        assert t['visibility'][r, c] == 2
+        if k >= 30 and fill_rule == 'fillpoly':
+            assert t['seg'].sum() == 1
+
+
+def test_bev_targets_center_inside_keeps_its_rule():
     grid = BEVGrid()
     # A 4 m x 2 m box at x = 10.1, y = -20.1, heading along x.
     t = rasterize_bev_targets(np.array([[10.1, -20.1, 0.0, 4.0, 2.0, 1.5, 0.0]]),
-                              np.array([3]), grid)
+                              np.array([3]), grid, fill_rule='center_inside',
+                              center_extent='box')
     rows, cols = np.nonzero(t['seg'])
     # pixel (r, c) centre: x = -50 + (c + .5) .5, y = -50 + (r + .5) .5
     xs, ys = -50 + (cols + 0.5) * 0.5, -50 + (rows + 0.5) * 0.5
@@ -263,23 +444,57 @@ def test_bev_targets_layout_and_values():
     r, c = 59, 120  # the pixel holding the centre
     assert t['center'][r, c] == pytest.approx(math.exp(-(0.3 ** 2 + 0.3 ** 2) / 2), rel=1e-5)
     assert t['center'].max() == t['center'][r, c]
-    assert t['seg'][~(t['seg'] > 0)].sum() == 0 and t['center'][t['seg'] == 0].max() == 0
-
-
-def test_bev_targets_overlap_nearest_centre_and_tiny_boxes():
+    assert t['center'][t['seg'] == 0].max() == 0
+    # overlaps: nearest centre; a box covering no pixel centre keeps its centre pixel
     grid = BEVGrid((-10, -10, 10, 10), 0.5)
     boxes = np.array([[0.0, 0.0, 0, 6.0, 2.0, 1, 0.0], [2.0, 0.0, 0, 2.0, 2.0, 1, 0.0],
-                      [5.1, 5.1, 0, 0.2, 0.2, 1, 0.0]])  # the last one covers no pixel centre
-    t = rasterize_bev_targets(boxes, np.array([1, 4, 2]), grid)
-    # pixel at x = 2.25, y = 0.25 is nearer the second box's centre
+                      [5.1, 5.1, 0, 0.2, 0.2, 1, 0.0]])
+    t = rasterize_bev_targets(boxes, np.array([1, 4, 2]), grid, fill_rule='center_inside',
+                              center_extent='box')
     c, r = int((2.25 + 10) / 0.5), int((0.25 + 10) / 0.5)
     assert t['visibility'][r, c] == 4
     assert t['offset'][0, r, c] == pytest.approx((2.0 + 10) / 0.5 - (c + 0.5))
-    c2 = int((-2.25 + 10) / 0.5)
-    assert t['visibility'][r, c2] == 1
+    assert t['visibility'][r, int((-2.25 + 10) / 0.5)] == 1
     ct, rt = int((5.1 + 10) / 0.5), int((5.1 + 10) / 0.5)
     assert t['seg'][rt, ct] == 1 and t['visibility'][rt, ct] == 2
     assert t['seg'].sum() == 12 * 4 + 1
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_bev_targets_center_inside_matches_brute_force(seed):
+    """'center_inside' + 'box': pixel centres inside the box (box-local test), the centre
+    pixel forced, the nearest centre on overlaps."""
+    rng = np.random.default_rng(10 + seed)
+    boxes = _random_boxes(rng, 30, SMALL, size=(0.2, 5.0))
+    vis = rng.integers(1, 5, len(boxes))
+    t = rasterize_bev_targets(boxes, vis, SMALL, fill_rule='center_inside',
+                              center_extent='box')
+    q = SMALL.pixel_centers()  # (H, W, 2) metres
+    res = SMALL.resolution
+    best = np.full((40, 40), np.inf)
+    seg = np.zeros((40, 40), np.uint8)
+    vis_ref = np.zeros((40, 40), np.uint8)
+    off = np.zeros((2, 40, 40))
+    for k, (x, y, _, l, w, _, yaw) in enumerate(boxes):
+        d = q - (x, y)
+        lx = d[..., 0] * math.cos(yaw) + d[..., 1] * math.sin(yaw)
+        ly = -d[..., 0] * math.sin(yaw) + d[..., 1] * math.cos(yaw)
+        m = (np.abs(lx) < l / 2) & (np.abs(ly) < w / 2)
+        c, r = int(math.floor((x - SMALL.x_min) / res)), int(math.floor((y - SMALL.y_min) / res))
+        if 0 <= r < 40 and 0 <= c < 40:
+            m[r, c] = True
+        d2 = (d ** 2).sum(-1) / res ** 2
+        win = m & (d2 < best)
+        seg[m] = 1
+        best[win] = d2[win]
+        vis_ref[win] = vis[k]
+        off[:, win] = -d[win].T / res
+    np.testing.assert_array_equal(t['seg'], seg)
+    np.testing.assert_array_equal(t['visibility'], vis_ref)
+    np.testing.assert_allclose(t['offset'], off, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(t['center'], np.where(seg > 0, np.exp(-best / 2), 0), atol=1e-6,
+                               rtol=0)
+    assert seg.sum() > 100
 
 
 def test_bev_targets_transform_groups_and_errors():
@@ -287,7 +502,7 @@ def test_bev_targets_transform_groups_and_errors():
                gt_category_names=np.array(['vehicle.car', 'human.pedestrian.adult',
                                            'movable_object.barrier']),
                gt_visibility=np.array([4, 2, 1]))
-    out = build(dict(type='GaussianLSSBEVTargets'))(res)
+    out = build(dict(type='GaussianLSSBEVTargets'))(dict(res))
     assert out['gt_bev_seg'].shape == (2, 200, 200) and out['gt_bev_offset'].shape == (2, 2, 200,
                                                                                        200)
     assert out['bev_target_groups'] == ['vehicle', 'pedestrian']
@@ -296,13 +511,31 @@ def test_bev_targets_transform_groups_and_errors():
     # the barrier is in no group
     c, r = int((25.1 + 50) / 0.5), int((30.4 + 50) / 0.5)
     assert out['gt_bev_seg'][:, r, c].sum() == 0
-    res['gt_visibility'] = np.array([4, 2])
+    # the default is the official rule; the options reach rasterize_bev_targets
+    boxes = _boxes(BOXES).tensor.numpy().astype(np.float64)
+    for kw in (dict(), dict(fill_rule='center_inside', center_extent='box')):
+        o = build(dict(type='GaussianLSSBEVTargets', **kw))(dict(res))
+        want = rasterize_bev_targets(boxes[:1], np.array([4]), BEVGrid(), **kw)
+        np.testing.assert_array_equal(o['gt_bev_seg'][0], want['seg'])
+        np.testing.assert_array_equal(o['gt_bev_center'][0], want['center'])
+    assert "fill_rule='fillpoly'" in repr(build(dict(type='GaussianLSSBEVTargets')))
+    bad = dict(res, gt_visibility=np.array([4, 2]))
     with pytest.raises(ValueError, match='box filter'):
-        build(dict(type='GaussianLSSBEVTargets'))(res)
+        build(dict(type='GaussianLSSBEVTargets'))(bad)
     with pytest.raises(KeyError, match='gt_category_names'):
         build(dict(type='GaussianLSSBEVTargets'))(dict(gt_bboxes_3d=_boxes(BOXES)))
     with pytest.raises(ValueError, match='multiple of resolution'):
         build(dict(type='GaussianLSSBEVTargets', bev_range=(-50, -50, 50, 50.2)))
+    with pytest.raises(ValueError, match='fill_rule'):
+        build(dict(type='GaussianLSSBEVTargets', fill_rule='cv2'))
+    with pytest.raises(ValueError, match='center_extent'):
+        build(dict(type='GaussianLSSBEVTargets', center_extent='all'))
+    with pytest.raises(ValueError, match='sigma'):
+        build(dict(type='GaussianLSSBEVTargets', sigma=0.0))
+    with pytest.raises(ValueError, match='fill_rule'):
+        rasterize_bev_targets(boxes, np.ones(3), BEVGrid(), fill_rule='inside')
+    with pytest.raises(ValueError, match='visibility'):
+        rasterize_bev_targets(boxes, np.ones(2), BEVGrid())
 
 
 # ----------------------------------------------------------------------------- map layers
@@ -399,8 +632,15 @@ def test_map_layers_follow_bev_rotation_exactly(tmp_path):
         mismatch = (a1[:, c, w - 1 - r] != a0).mean()
         assert mismatch < 2e-3, (key, mismatch)
     assert res0['gt_bev_seg'].sum() > 0 and res0['gt_bev_map'][0].sum() > 0
+    # cv2.fillPoly's scanline fill is not exactly symmetric under a 90 degree turn: a few
+    # boundary pixels of the three boxes differ, nothing else
+    seg0, seg1 = res0['gt_bev_seg'][0] > 0, res1['gt_bev_seg'][0][c, w - 1 - r] > 0
+    assert (seg0 != seg1).sum() <= 6 and seg0.sum() > 150
+    # the whole-grid centerness permutes with the pixel centres
+    np.testing.assert_allclose(res1['gt_bev_center'][:, c, w - 1 - r], res0['gt_bev_center'],
+                               atol=1e-6, rtol=0)
     # offsets rotate with the frame: (du, dv) -> (-dv, du)
-    m = res0['gt_bev_seg'][0] > 0
+    m = seg0 & seg1
     o0 = res0['gt_bev_offset'][0][:, m]
     o1 = res1['gt_bev_offset'][0][:, c[m], w - 1 - r[m]]
     np.testing.assert_allclose(o1, np.stack([-o0[1], o0[0]]), atol=1e-4)

@@ -6,13 +6,23 @@ multi-head layout). Outputs, for each object group ``g`` (e.g. 'vehicle') of ``g
 
     '{g}/seg'     (B, 1, H, W) logits        target gt_bev.seg[g]      loss_seg (focal)
     '{g}/center'  (B, 1, H, W) logits        target gt_bev.center[g]   loss_center (L2 on sigmoid)
-    '{g}/offset'  (B, 2, H, W) BEV pixels    target gt_bev.offset[2g:2g+2], object pixels only
+    '{g}/offset'  (B, 2, H, W) BEV pixels    target gt_bev.offset[2g:2g+2]  loss_offset (L1)
     'map'         (B, L, H, W) logits        target gt_bev.map[layers] loss_map per layer
 
 Ground-truth channels are found by name in each sample's ``bev_target_groups`` /
 ``bev_map_layers`` (so a head may predict a subset of the packed targets). With
 ``min_visibility`` >= 2 the pixels of objects whose nuScenes visibility token is lower are
 ignored by the group's three losses (:func:`..losses.visibility_valid_mask`).
+
+The offset L1 is a masked mean over the pixels of ``offset_region``: with ``'all'`` (the
+official loss) every pixel the visibility mask keeps, where the target is 0 outside the objects,
+
+.. math::
+
+    L_{off} = w \\frac{\\sum_{p, i} m_p |\\hat o_{i,p} - o_{i,p}|}{\\max(2 \\sum_p m_p, \\epsilon)}
+
+(``m_p`` = visibility mask, 1 everywhere without visibility filtering; ``i`` = the two
+components); with ``'objects'`` ``m_p`` is further restricted to ``seg_p = 1``.
 """
 from __future__ import annotations
 
@@ -28,7 +38,9 @@ from torch import Tensor, nn
 
 from ..losses import visibility_valid_mask
 
-__all__ = ['GaussianLSSBEVSegHead']
+__all__ = ['GaussianLSSBEVSegHead', 'OFFSET_REGIONS']
+
+OFFSET_REGIONS = ('all', 'objects')
 
 
 def _tower(in_channels: int, mid_channels: int, out_channels: int, norm_cfg: dict) -> nn.Module:
@@ -61,6 +73,8 @@ class GaussianLSSBEVSegHead(BaseModule):
         with_offset: build the offset head of each group.
         head_channels: width of each tower's 3x3 conv (default ``in_channels``).
         min_visibility: visibility filtering of the object losses (0: off; 2: GaussianLSS).
+        offset_region: pixels of the offset loss, ``'all'`` (every pixel the visibility mask
+            keeps, as the official loss; default) or ``'objects'`` (object pixels only).
         seg_prior: initial foreground probability of the group segmentation/centerness
             logits (bias ``-log((1 - p) / p)``), None for a zero bias.
         loss_seg: segmentation loss config (``GaussianLSSFocalLoss``, weight 1).
@@ -75,6 +89,7 @@ class GaussianLSSBEVSegHead(BaseModule):
                  map_layers: Sequence[str] = (), with_seg: bool = True,
                  with_center: bool = True, with_offset: bool = True,
                  head_channels: int | None = None, min_visibility: int = 0,
+                 offset_region: str = 'all',
                  seg_prior: float | None = 0.01,
                  loss_seg: dict = dict(type='GaussianLSSFocalLoss', loss_weight=1.0),
                  loss_center: dict = dict(type='GaussianLSSCenternessLoss', loss_weight=2.0),
@@ -96,6 +111,10 @@ class GaussianLSSBEVSegHead(BaseModule):
         if not 0 <= int(min_visibility) <= 4:
             raise ValueError(f'min_visibility must be 0..4, got {min_visibility}')
         self.min_visibility = int(min_visibility)
+        if offset_region not in OFFSET_REGIONS:
+            raise ValueError(f'offset_region must be one of {OFFSET_REGIONS}, '
+                             f'got {offset_region!r}')
+        self.offset_region = offset_region
         mid = int(head_channels or in_channels)
         self.heads = nn.ModuleDict()
         for g in self.groups:
@@ -197,11 +216,14 @@ class GaussianLSSBEVSegHead(BaseModule):
                 losses[f'loss_{g}_center'] = self.loss_center(
                     preds[f'{g}/center'], t['center'][:, i:i + 1].float(), valid)
             if 'offset' in self.tasks:
-                obj = seg_t > 0.5
-                if valid is not None:
-                    obj = obj & valid
+                if self.offset_region == 'objects':
+                    region = seg_t > 0.5
+                    if valid is not None:
+                        region = region & valid
+                else:  # 'all': every kept pixel, the target is 0 off the objects
+                    region = valid
                 losses[f'loss_{g}_offset'] = self.loss_offset(
-                    preds[f'{g}/offset'], t['offset'][:, i].float(), obj)
+                    preds[f'{g}/offset'], t['offset'][:, i].float(), region)
         for j, layer in enumerate(self.map_layers):
             losses[f'loss_map_{layer}'] = self.loss_map(preds['map'][:, j:j + 1],
                                                         t['map'][:, j:j + 1].float())

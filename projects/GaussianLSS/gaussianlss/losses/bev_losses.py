@@ -8,7 +8,8 @@ prediction, and average over the counted elements only:
     L = w_{loss} \\frac{\\sum_p m_p \\ell_p}{\\max(\\sum_p m_p, \\epsilon)}
 
 so an ignored pixel changes neither the numerator nor the denominator. The head builds the
-masks (visibility filtering, object pixels for the offset) with :func:`visibility_valid_mask`.
+masks (visibility filtering with :func:`visibility_valid_mask`; for the offset, optionally
+restricted to the object pixels).
 """
 from __future__ import annotations
 
@@ -130,11 +131,12 @@ class GaussianLSSCenternessLoss(nn.Module):
 
 @MODELS.register_module()
 class GaussianLSSOffsetLoss(nn.Module):
-    """L1 distance between predicted and target centre offsets, on object pixels only.
+    """L1 distance between predicted and target centre offsets, on the pixels of a mask.
 
-    ``l = |o_pred - o_target|`` per pixel and component (BEV pixels), averaged over the object
-    pixels given by ``weight`` (the head passes ``seg > 0`` and visibility); without object
-    pixels the loss is 0.
+    ``l = |o_pred - o_target|`` per pixel and component (BEV pixels), averaged over the pixels
+    given by ``weight`` (the head passes the visibility mask, the official loss over every
+    pixel with target 0 off the objects, or that mask restricted to ``seg > 0``); with an
+    all-zero mask the loss is 0.
 
     Args:
         loss_weight: factor of the loss (0.1 in GaussianLSS).
@@ -148,7 +150,7 @@ class GaussianLSSOffsetLoss(nn.Module):
         """Args:
             pred: (B, 2, H, W) offsets in BEV pixels (channel 0 = x/column, 1 = y/row).
             target: (B, 2, H, W) target offsets.
-            weight: (B, 1, H, W) object-pixel mask, or None for every pixel.
+            weight: (B, 1, H, W) pixel mask, or None for every pixel.
         """
         _check_shapes(pred, target, 'GaussianLSSOffsetLoss')
         loss = F.l1_loss(pred.float(), target.float(), reduction='none')
