@@ -139,3 +139,41 @@ def test_lss_configs_differ_only_in_the_view_transform():
                 assert ca.model[key] == cb.model[key], key
         assert ca.train_dataloader == cb.train_dataloader
         assert ca.optim_wrapper == cb.optim_wrapper
+
+
+@pytest.mark.parametrize('path', CONFIGS, ids=lambda p: p.stem)
+def test_every_trainable_parameter_gets_a_gradient(path, tiny_nuscenes_root):
+    """One training forward + backward of the config's model on a sample of its own train
+    pipeline (tiny synthetic set): every parameter with ``requires_grad`` must receive a
+    gradient. A parameter outside the autograd graph of the loss is what makes DDP with
+    ``find_unused_parameters=False`` stop at the second iteration ("Expected to have finished
+    reduction in the prior iteration ..."), so every config must pass this to train on
+    several GPUs."""
+    from mmdet3d.registry import DATASETS, MODELS
+    from mmengine.dataset import pseudo_collate
+
+    cfg = Config.fromfile(str(path))
+    ds_cfg = copy.deepcopy(cfg.train_dataloader.dataset)
+    while 'dataset' in ds_cfg:  # dataset wrappers (CBGS, repeat)
+        ds_cfg = ds_cfg.dataset
+    ds_cfg.data_root = str(tiny_nuscenes_root) + '/'
+    ds_cfg.ann_file = 'nuscenes_infos_train.pkl'  # the *_nus-mini configs name another file
+    ds_cfg.pop('indices', None)
+    for stage in ds_cfg.pipeline:
+        if 'data_root' in stage:  # GaussianLSSMapLayers reads the map files itself
+            stage.data_root = ds_cfg.data_root
+    dataset = DATASETS.build(ds_cfg)
+    torch.manual_seed(0)
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    model.train()
+    data = model.data_preprocessor(pseudo_collate([dataset[0]]), True)
+    losses = model(**data, mode='loss')
+    loss, _ = model.parse_losses(losses)
+    assert torch.isfinite(loss), losses
+    loss.backward()
+    trainable = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    no_grad = [n for n, p in trainable if p.grad is None]
+    assert trainable and not no_grad, (
+        f'{len(no_grad)} of {len(trainable)} trainable parameters got no gradient: '
+        f'{no_grad[:8]}')
