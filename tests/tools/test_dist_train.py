@@ -52,6 +52,34 @@ def test_two_gloo_ranks_end_with_the_same_weights(tiny_root, tmp_path):
     assert all(torch.equal(ckpt[k], p0[k]) for k in p0)
 
 
+@pytest.mark.slow  # EfficientNet-B4, six 224x480 cameras, 200x200 BEV: ~1-2 min per rank
+def test_two_gloo_ranks_train_the_paper_vehicle_config(tiny_root, tmp_path):
+    """The paper's 224x480 vehicle config (not the quickstart model) through dist_train.sh:
+    with the backbone's unused stride-32 stages this stopped at its second iteration (DDP:
+    "parameters that were not used in producing loss")."""
+    import torch
+
+    base = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_vehicle.py'
+    cfg = write_tiny_config(tmp_path / 'dist_vehicle.py', tiny_root, base=str(base), epochs=1,
+                            train=3, val=1)
+    work = tmp_path / 'work'
+    env = dict(os.environ, PYTHON=sys.executable, PORT=str(_free_port()), OMP_NUM_THREADS='1',
+               TRAIN_PY=str(REPO / 'tests' / 'tools' / 'dist_train_worker.py'))
+    proc = subprocess.run(
+        ['bash', str(REPO / 'tools' / 'dist_train.sh'), str(cfg), '2', '--work-dir', str(work),
+         '--cfg-options', 'train_cfg.val_interval=100', 'randomness.seed=0',
+         'custom_hooks=[]', 'default_hooks.checkpoint.save_best=None'],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ranks = [torch.load(work / f'rank{r}_params.pt') for r in (0, 1)]
+    for r, res in enumerate(ranks):
+        assert res['info'] == dict(rank=r, world_size=2, wrapped='MMDistributedDataParallel',
+                                   iters=2)
+    p0, p1 = ranks[0]['params'], ranks[1]['params']
+    assert all(torch.equal(p0[k], p1[k]) for k in p0)
+    assert any(not torch.equal(ranks[0]['initial'][k], p0[k]) for k in p0)
+
+
 def test_dist_train_sh_rejects_bad_nproc():
     proc = subprocess.run(['bash', str(REPO / 'tools' / 'dist_train.sh'), 'cfg.py', 'two'],
                           capture_output=True, text=True)
