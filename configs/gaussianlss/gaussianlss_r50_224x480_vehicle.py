@@ -7,4 +7,6 @@ model = dict(
         dilations=(1, 1, 1), out_indices=(1, 2),
         frozen_stages=-1, norm_cfg=dict(type='BN', requires_grad=True), norm_eval=False,
         style='pytorch', init_cfg=None),
-    img_neck=dict(in_channels=[512, 1024]))
+    # ResNet's levels are wide (1536 channels together): two 3x3 convs mix them to 128 first
+    img_neck=dict(in_channels=[512, 1024], out_channels=128, num_convs=2),
+    view_transform=dict(in_channels=128))

@@ -2,6 +2,6 @@
 # and schedule as gaussianlss_effb4_224x480_vehicle; only the view transformer differs.
 _base_ = './gaussianlss_effb4_224x480_vehicle.py'
 model = dict(view_transform=dict(
-    _delete_=True, type='LSSBaselineTransform', in_channels=128, out_channels=128,
+    _delete_=True, type='LSSBaselineTransform', in_channels=216, out_channels=128,
     image_size=(224, 480), depth_range=(1.0, 61.0), num_depth_bins=64,
     bev_range=(-50.0, -50.0, 50.0, 50.0), bev_scales=(200, )))

@@ -52,7 +52,7 @@ test_evaluator = val_evaluator
 model = dict(
     img_backbone=dict(_delete_=True, type='GaussianLSSTimmBackbone', model_name='regnetx_002',
                       out_indices=(2, 3), checkpoint=None),
-    img_neck=dict(in_channels=[56, 152], out_channels=channels),
+    img_neck=dict(in_channels=[56, 152], out_channels=channels, num_convs=2),
     view_transform=dict(
         in_channels=channels, out_channels=channels, image_size=image_size,
         depth_range=(1.0, 61.0), num_depth_bins=32, mid_channels=channels, num_res_blocks=1,

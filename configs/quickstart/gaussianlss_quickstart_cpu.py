@@ -45,7 +45,7 @@ test_dataloader = val_dataloader
 
 model = dict(
     img_backbone=dict(model_name='regnetx_002', out_indices=(2, 3)),
-    img_neck=dict(in_channels=[56, 152], out_channels=channels),
+    img_neck=dict(in_channels=[56, 152], out_channels=channels, num_convs=2),
     view_transform=dict(
         in_channels=channels, out_channels=channels, image_size=image_size,
         depth_range=(1.0, 35.0), num_depth_bins=32, mid_channels=channels, num_res_blocks=1,

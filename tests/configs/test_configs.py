@@ -177,3 +177,28 @@ def test_every_trainable_parameter_gets_a_gradient(path, tiny_nuscenes_root):
     assert trainable and not no_grad, (
         f'{len(no_grad)} of {len(trainable)} trainable parameters got no gradient: '
         f'{no_grad[:8]}')
+
+
+def _trainable(module) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def test_official_vehicle_model_has_the_authors_parameter_count():
+    """The trainable parameters of the ``_official`` vehicle model, part by part, equal the
+    authors' modules (EfficientNet-B4 blocks 0-21; AGPNeck's three branches; BevEncode;
+    SegHead with vehicle, centre and offset towers), counted from their code as
+    docs/reproduction.md says; the paper-default config adds only its scale-fusion layer."""
+    from mmdet3d.registry import MODELS
+
+    official = MODELS.build(Config.fromfile(str(
+        REPO / 'configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_official.py')).model)
+    parts = {k: _trainable(getattr(official, k))
+             for k in ('img_backbone', 'img_neck', 'view_transform', 'bev_decoder', 'bev_head')}
+    assert parts == dict(img_backbone=3_635_984, img_neck=0, view_transform=1_967_041,
+                         bev_decoder=2_273_280, bev_head=443_652)
+    assert _trainable(official) == 8_319_957
+    paper = MODELS.build(Config.fromfile(str(
+        REPO / 'configs/gaussianlss/gaussianlss_effb4_224x480_vehicle.py')).model)
+    fusion = _trainable(paper.view_transform.fusion)
+    assert fusion == 3 * 128 * 128 + 128  # one C x C mix per scale and a bias
+    assert _trainable(paper) == 8_319_957 + fusion

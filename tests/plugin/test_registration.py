@@ -40,13 +40,30 @@ def test_config_builds_plugin_module_through_custom_imports(repo_root):
 
 def test_neck_rejects_mismatched_channels():
     from projects.GaussianLSS.gaussianlss.necks import AlignConcatNeck
-    neck = AlignConcatNeck(in_channels=[56, 160], out_channels=8)
+    neck = AlignConcatNeck(in_channels=[56, 160], out_channels=8, num_convs=2)
     try:
         neck([torch.randn(1, 56, 8, 8), torch.randn(1, 100, 4, 4)])
     except ValueError as err:
         assert 'level 1 has 100 channels, in_channels says 160' in str(err)
     else:
         raise AssertionError('a level with the wrong channel count was accepted')
+
+
+def test_neck_without_convs_is_the_concatenation():
+    """num_convs=0 (the authors' neck): stride-8 level, then the stride-16 level upsampled
+    bilinearly (align_corners=False, as their nn.Upsample), concatenated: no parameters."""
+    import pytest
+    import torch.nn.functional as F
+
+    from projects.GaussianLSS.gaussianlss.necks import AlignConcatNeck
+    neck = AlignConcatNeck(in_channels=[56, 160])
+    assert neck.out_channels == 216 and not list(neck.parameters())
+    s8, s16 = torch.randn(2, 56, 28, 60), torch.randn(2, 160, 14, 30)
+    (out, ) = neck([s8, s16])
+    up = F.interpolate(s16, scale_factor=2, mode='bilinear', align_corners=False)
+    assert torch.equal(out, torch.cat([s8, up], dim=1))
+    with pytest.raises(ValueError, match='out_channels is 128'):
+        AlignConcatNeck(in_channels=[56, 160], out_channels=128)
 
 
 def test_plugin_imports_without_compiled_ops(repo_root, tmp_path):

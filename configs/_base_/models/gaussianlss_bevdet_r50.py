@@ -39,11 +39,12 @@ model = dict(
         out_indices=(1, 2), frozen_stages=-1, norm_cfg=dict(type='BN', requires_grad=True),
         norm_eval=False, style='pytorch', init_cfg=None),
     img_neck=dict(type='AlignConcatNeck', in_channels=[512, 1024], out_channels=128,
-                  in_indices=(0, 1)),
+                  in_indices=(0, 1), num_convs=2),
     view_transform=dict(
         type='GaussianLSSTransform', in_channels=128, out_channels=bev_channels,
         image_size=(256, 704), depth_range=(1.0, 61.0), num_depth_bins=64,
-        bev_range=bev_range, bev_scales=(32, 64, bev_grid)),
+        bev_range=bev_range, bev_scales=(32, 64, bev_grid), mid_channels=128,
+        num_res_blocks=3),
     bev_backbone=dict(
         type='SECOND', in_channels=bev_channels, out_channels=[128, 256, 512],
         layer_nums=[2, 2, 2], layer_strides=[2, 2, 2], norm_cfg=bev_norm,

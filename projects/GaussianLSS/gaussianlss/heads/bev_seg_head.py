@@ -76,7 +76,8 @@ class GaussianLSSBEVSegHead(BaseModule):
         offset_region: pixels of the offset loss, ``'all'`` (every pixel the visibility mask
             keeps, as the official loss; default) or ``'objects'`` (object pixels only).
         seg_prior: initial foreground probability of the group segmentation/centerness
-            logits (bias ``-log((1 - p) / p)``), None for a zero bias.
+            logits (bias ``-log((1 - p) / p)``); None keeps the layers' own initialisation
+            (PyTorch's default for the 1x1 output conv, as the authors' code).
         loss_seg: segmentation loss config (``GaussianLSSFocalLoss``, weight 1).
         loss_center: centerness loss config (``GaussianLSSCenternessLoss``, weight 2).
         loss_offset: offset loss config (``GaussianLSSOffsetLoss``, weight 0.1).

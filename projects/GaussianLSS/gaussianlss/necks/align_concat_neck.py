@@ -1,9 +1,11 @@
-"""Image neck of GaussianLSS: align backbone levels to one stride, concatenate, mix.
+"""Image neck of GaussianLSS: align backbone levels to one stride, concatenate, optionally mix.
 
 GaussianLSS (like CVT and PointBEV before it) lifts features at stride 8. The neck brings the
-stride-16 level of the backbone up to stride 8, concatenates it with the stride-8 level and
-mixes the result with two 3x3 conv blocks, so every feature pixel sees both the fine and the
-coarse context. For EfficientNet-B4 the two levels have 56 and 160 channels.
+stride-16 level of the backbone up to stride 8 (bilinear) and concatenates it with the
+stride-8 level: for EfficientNet-B4, 56 + 160 = 216 channels, which the authors' code hands to
+the view transformer's branches as they are (``num_convs=0``). ``num_convs > 0`` adds 3x3
+conv blocks that mix the concatenation to ``out_channels`` (e.g. for backbones whose levels
+are wide, like ResNet's 512 + 1024).
 """
 from typing import Sequence, Tuple
 
@@ -21,11 +23,14 @@ class AlignConcatNeck(BaseModule):
 
     Args:
         in_channels: channels of each selected level, in the order of ``in_indices``.
-        out_channels: channels of the fused feature map.
+        out_channels: channels of the output; with ``num_convs=0`` it must be
+            ``sum(in_channels)`` (or None, which means that).
         in_indices: which backbone outputs to use; the first one sets the output size
             (e.g. ``(0, 1)`` for the stride-8 and stride-16 levels of a two-level backbone).
         upsample_mode: interpolation used to resample the other levels
             (``torch.nn.functional.interpolate`` modes).
+        num_convs: 3x3 conv + norm + activation blocks after the concatenation (0: none, the
+            concatenation is the output, as the authors' code).
         norm_cfg: normalisation of the conv blocks (``dict(type='BN')``; ``SyncBN`` for
             multi-GPU training).
         act_cfg: activation of the conv blocks.
@@ -34,9 +39,10 @@ class AlignConcatNeck(BaseModule):
 
     def __init__(self,
                  in_channels: Sequence[int],
-                 out_channels: int,
+                 out_channels: int | None = None,
                  in_indices: Sequence[int] = (0, 1),
                  upsample_mode: str = 'bilinear',
+                 num_convs: int = 0,
                  norm_cfg: dict = dict(type='BN'),
                  act_cfg: dict = dict(type='ReLU'),
                  init_cfg=None) -> None:
@@ -47,10 +53,20 @@ class AlignConcatNeck(BaseModule):
         self.in_channels = tuple(in_channels)
         self.in_indices = tuple(in_indices)
         self.upsample_mode = upsample_mode
+        if int(num_convs) < 0:
+            raise ValueError(f'AlignConcatNeck: num_convs must be >= 0, got {num_convs}')
+        concat = sum(self.in_channels)
+        if out_channels is None:
+            out_channels = concat
+        if int(num_convs) == 0 and out_channels != concat:
+            raise ValueError(f'AlignConcatNeck: without convs (num_convs=0) the output is the '
+                             f'concatenation of {concat} channels, but out_channels is '
+                             f'{out_channels}; set out_channels={concat} or num_convs >= 1')
+        self.out_channels = int(out_channels)
         conv = dict(kernel_size=3, padding=1, norm_cfg=norm_cfg, act_cfg=act_cfg)
-        self.fuse = torch.nn.Sequential(
-            ConvModule(sum(in_channels), out_channels, **conv),
-            ConvModule(out_channels, out_channels, **conv))
+        self.fuse = torch.nn.Sequential(*[
+            ConvModule(concat if i == 0 else out_channels, out_channels, **conv)
+            for i in range(int(num_convs))])
 
     def forward(self, feats: Sequence[Tensor]) -> Tuple[Tensor]:
         """Fuse backbone levels.

@@ -88,12 +88,15 @@ class Bottleneck(nn.Module):
 
 
 def make_branch(in_channels: int, out_channels: int, mid_channels: int | None,
-                num_res_blocks: int, norm_cfg: dict) -> nn.Module:
+                num_res_blocks: int, norm_cfg: dict, conv_bias: bool = False) -> nn.Module:
     """A prediction branch on the image features.
 
     ``mid_channels=None``: one 1x1 conv (BEVFusion's ``depthnet``). Otherwise
     3x3 conv + norm + ReLU to ``mid_channels``, ``num_res_blocks`` bottlenecks, 1x1 conv to
-    ``out_channels`` (the structure of the official GaussianLSS branches).
+    ``out_channels`` (the structure of the official GaussianLSS branches). ``conv_bias`` gives
+    the 3x3 conv a bias although a norm follows (the authors' depth and opacity branches have
+    one: it changes no output, since the norm subtracts the mean, but it is a parameter of
+    their checkpoints).
     """
     if mid_channels is None:
         if num_res_blocks:
@@ -101,6 +104,7 @@ def make_branch(in_channels: int, out_channels: int, mid_channels: int | None,
                              'mid_channels), got mid_channels=None')
         return nn.Conv2d(in_channels, out_channels, 1)
     layers: list[nn.Module] = [ConvModule(in_channels, mid_channels, 3, padding=1,
+                                          bias=True if conv_bias else 'auto',
                                           norm_cfg=norm_cfg, act_cfg=dict(type='ReLU'))]
     layers += [Bottleneck(mid_channels, norm_cfg) for _ in range(int(num_res_blocks))]
     layers.append(nn.Conv2d(mid_channels, out_channels, 1))

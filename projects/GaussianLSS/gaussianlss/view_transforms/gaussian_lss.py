@@ -181,8 +181,12 @@ class GaussianLSSTransform(ViewTransformBase):
         blend: the op's compositing, ``'alpha'`` (default, as the official code) or ``'sum'``.
         multi_scale_fusion: ``'conv'`` (default; concat + 1x1 conv initialised to the mean) or
             ``'mean'``.
-        mid_channels: width of the branches (default 128); None for single 1x1 convs.
-        num_res_blocks: bottleneck blocks per branch (default 3, as the official code).
+        mid_channels: width of the branches (default 256, the authors' ``interm_c``); None
+            for single 1x1 convs.
+        num_res_blocks: bottleneck blocks per branch (default 2, as the authors' code).
+        branch_conv_bias: whether the first (3x3) conv of the feature, depth and opacity
+            branch has a bias before its norm (default ``(False, True, True)``, as the authors'
+            modules, so their checkpoints map one to one).
         norm_cfg: norm of the branch conv blocks (default BN).
         init_cfg: mmengine init config.
         bev_layout: ``'yx'`` (default, rows along y) or ``'xy'`` (rows along x, for mmdet3d
@@ -202,8 +206,10 @@ class GaussianLSSTransform(ViewTransformBase):
                  opacity_threshold: float = 0.01,
                  bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
                  bev_scales: Sequence[Any] = (50, 100, 200), blend: str = 'alpha',
-                 multi_scale_fusion: str = 'conv', mid_channels: int | None = 128,
-                 num_res_blocks: int = 3, norm_cfg: dict | None = None,
+                 multi_scale_fusion: str = 'conv', mid_channels: int | None = 256,
+                 num_res_blocks: int = 2,
+                 branch_conv_bias: Sequence[bool] = (False, True, True),
+                 norm_cfg: dict | None = None,
                  init_cfg: Any = None, bev_layout: str = 'yx') -> None:
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
@@ -221,10 +227,14 @@ class GaussianLSSTransform(ViewTransformBase):
         self.cov_dilation = float(cov_dilation)
         self.opacity_threshold = float(opacity_threshold)
         self.blend = blend
+        if len(branch_conv_bias) != 3:
+            raise ValueError(f'branch_conv_bias must be 3 booleans (feature, depth, opacity '
+                             f'branch), got {branch_conv_bias!r}')
         args = (mid_channels, num_res_blocks, self.norm_cfg)
-        self.feat_branch = make_branch(in_channels, out_channels, *args)
-        self.depth_branch = make_branch(in_channels, num_depth_bins, *args)
-        self.opacity_branch = make_branch(in_channels, 1, *args)
+        bias_f, bias_d, bias_o = (bool(b) for b in branch_conv_bias)
+        self.feat_branch = make_branch(in_channels, out_channels, *args, conv_bias=bias_f)
+        self.depth_branch = make_branch(in_channels, num_depth_bins, *args, conv_bias=bias_d)
+        self.opacity_branch = make_branch(in_channels, 1, *args, conv_bias=bias_o)
 
     def predict(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Run the three branches.

@@ -70,10 +70,10 @@ class LSSBaselineTransform(ViewTransformBase):
         bev_scales: grid sizes (default ``(200,)``, 0.5 m over +-50 m).
         z_range: ``(z_min, z_max)`` metres of the pooled slab (default (-10, 10), BEVFusion's
             ``zbound``), or None.
-        mid_channels: width of the depth/context conv branch (default 128); None for one 1x1
+        mid_channels: width of the depth/context conv branch (default 256); None for one 1x1
             conv ``C_in -> D + C`` (exactly BEVFusion's ``depthnet``).
-        num_res_blocks: bottlenecks in the branch (default 3, the size of one GaussianLSS
-            branch).
+        num_res_blocks: bottlenecks in the branch (default 2: with ``mid_channels`` the size
+            of one GaussianLSS branch).
 
     After a forward ``self.last_aux`` (detached) holds ``depth`` (B, N, D, fH, fW)
     probabilities, ``depth_mean`` (B, N, fH, fW), ``num_points`` (all lifted points) and
@@ -87,8 +87,8 @@ class LSSBaselineTransform(ViewTransformBase):
                  bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
                  bev_scales: Sequence[Any] = (200, ),
                  z_range: Sequence[float] | None = (-10.0, 10.0),
-                 multi_scale_fusion: str = 'conv', mid_channels: int | None = 128,
-                 num_res_blocks: int = 3, norm_cfg: dict | None = None,
+                 multi_scale_fusion: str = 'conv', mid_channels: int | None = 256,
+                 num_res_blocks: int = 2, norm_cfg: dict | None = None,
                  init_cfg: Any = None, bev_layout: str = 'yx') -> None:
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,

@@ -1,0 +1,14 @@
+# The authors' code for the vehicle model (HCIS-Lab/GaussianLSS): the model of
+# gaussianlss_effb4_224x480_vehicle.py rendered once on the 200 x 200 grid (no 50/100 scales,
+# no fusion layer; 8,319,957 trainable parameters, as their modules) and their OneCycle
+# schedule of 360,000 steps. What differs from the paper-default config and why:
+# docs/reproduction.md.
+_base_ = [
+    '../_base_/datasets/nuscenes_bev_vehicle.py', '../_base_/models/gaussianlss_effb4.py',
+    '../_base_/schedules/adamw_onecycle_360k_official.py', '../_base_/default_runtime.py'
+]
+model = dict(view_transform=dict(bev_scales=(200, )))
+default_hooks = dict(
+    checkpoint=dict(by_epoch=False, interval={{_base_.val_interval}}, max_keep_ckpts=3,
+                    save_best='vehicle/iou_max', rule='greater'))
+log_processor = dict(by_epoch=False)
