@@ -1,6 +1,6 @@
 """Shared geometry of the data layer: the BEV grid, image/BEV augmentation matrices, projection.
 
-Conventions (see ``docs/architecture.md``):
+Conventions (the project's frames, used by every module):
 
 * **BEV frame** — mmdet3d's LiDAR frame (x right, y forward, z up). The grid covers
   ``[x_min, x_max) x [y_min, y_max)`` at ``resolution`` metres per pixel; BEV pixel

@@ -16,7 +16,7 @@ each sample's metainfo and reach the view transformer exactly as in
 :class:`..segmentors.GaussianLSSSegmentor` (:func:`..segmentors.stack_camera_matrices`), so
 ``view_transform.type`` may be ``GaussianLSSTransform`` or ``LSSBaselineTransform``.
 
-BEV frame (``docs/architecture.md``): the augmented LiDAR frame, BEV column along x, row along
+BEV frame (``datasets/geometry.py``): the augmented LiDAR frame, BEV column along x, row along
 y, pixel ``(r, c)`` centred at ``(x_min + (c + 0.5) res, y_min + (r + 0.5) res)``. This is the
 layout of mmdet3d's ``CenterHead`` targets (heatmap ``[y_idx, x_idx]`` with
 ``x_idx = floor((x - pc_range[0]) / (voxel_size[0] out_size_factor))``), so the head's

@@ -3,7 +3,7 @@ r"""Camera geometry of the view transformers: pixel grid, rays, exact unprojecti
 This module is the one place where the view transformers turn image pixels into 3D points of
 the (augmented) BEV frame. Everything here is a pure function of tensors.
 
-Conventions (see ``docs/architecture.md`` and ``datasets/geometry.py``):
+Conventions (see the module docstring of ``datasets/geometry.py``):
 
 * **Feature pixel centres.** Feature pixel ``(row i, column j)`` of a map with stride
   ``(s_y, s_x)`` is the point ``((j + 0.5) s_x, (i + 0.5) s_y)`` of the augmented image

@@ -1,7 +1,7 @@
 r"""Pictures of camera images, BEV maps, Gaussians and boxes (numpy + OpenCV, BGR uint8).
 
 Display convention: a BEV map is stored with rows along +y (forward) and columns along +x
-(right) (``docs/architecture.md``); pictures flip the rows so that forward is up. A point of
+(right) (``datasets/geometry.py``); pictures flip the rows so that forward is up. A point of
 BEV pixel units ``(u, v)`` (``u`` along columns, ``v`` along rows) of an ``(H, W)`` grid is
 drawn at the display point ``(u s, (H - v) s)`` for a display scale ``s``; flipping the rows
 negates the covariance term ``\sigma_{uv}``.

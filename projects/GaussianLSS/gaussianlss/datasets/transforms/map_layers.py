@@ -3,7 +3,7 @@
 For each sample the map records around the ego are taken from ``NuScenesMap`` (one per
 ``(data_root, location)``, cached per process together with the records' geometry as numpy
 arrays), mapped from global to the augmented LiDAR frame and drawn with cv2 on the grid of
-``docs/architecture.md``::
+``datasets/geometry.py`` (BEVGrid)::
 
     X_bev = lidar_aug_matrix @ inv(ego2global @ lidar2ego) @ [x_g, y_g, z_ground, 1]
 
