@@ -202,3 +202,16 @@ def test_official_vehicle_model_has_the_authors_parameter_count():
     fusion = _trainable(paper.view_transform.fusion)
     assert fusion == 3 * 128 * 128 + 128  # one C x C mix per scale and a bias
     assert _trainable(paper) == 8_319_957 + fusion
+
+
+def test_pedestrian_configs_filter_by_visibility():
+    """Paper Table 2 evaluates pedestrians with visibility filtering (token >= 2): the head's
+    losses and the metric of every pedestrian config must apply it."""
+    peds = [p for p in CONFIGS if 'pedestrian' in p.stem]
+    assert peds
+    for path in peds:
+        cfg = Config.fromfile(str(path))
+        assert cfg.model.bev_head.groups == ('pedestrian', )
+        assert cfg.model.bev_head.min_visibility == 2, path.name
+        for evaluator in (cfg.val_evaluator, cfg.test_evaluator):
+            assert evaluator.min_visibility == 2 and evaluator.classes == ['pedestrian']
