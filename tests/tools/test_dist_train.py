@@ -20,6 +20,20 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _train_two_ranks(cfg: Path, work: Path, *options: str, timeout: int = 600) -> list:
+    """tools/dist_train.sh CONFIG 2 with the recording worker; returns each rank's record."""
+    import torch
+
+    env = dict(os.environ, PYTHON=sys.executable, PORT=str(_free_port()), OMP_NUM_THREADS='1',
+               TRAIN_PY=str(REPO / 'tests' / 'tools' / 'dist_train_worker.py'))
+    proc = subprocess.run(
+        ['bash', str(REPO / 'tools' / 'dist_train.sh'), str(cfg), '2', '--work-dir', str(work),
+         '--cfg-options', 'train_cfg.val_interval=100', 'randomness.seed=0', *options],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return [torch.load(work / f'rank{r}_params.pt') for r in (0, 1)]
+
+
 @pytest.mark.slow  # two fresh processes importing the mmdet3d stack: ~2-5 min on 2 busy cores
 def test_two_gloo_ranks_end_with_the_same_weights(tiny_root, tmp_path):
     import torch
@@ -28,14 +42,7 @@ def test_two_gloo_ranks_end_with_the_same_weights(tiny_root, tmp_path):
     # (DistributedSampler pads 3 to 4)
     cfg = write_tiny_config(tmp_path / 'dist_tiny.py', tiny_root, epochs=2, train=3, val=1)
     work = tmp_path / 'work'
-    env = dict(os.environ, PYTHON=sys.executable, PORT=str(_free_port()), OMP_NUM_THREADS='1',
-               TRAIN_PY=str(REPO / 'tests' / 'tools' / 'dist_train_worker.py'))
-    proc = subprocess.run(
-        ['bash', str(REPO / 'tools' / 'dist_train.sh'), str(cfg), '2', '--work-dir', str(work),
-         '--cfg-options', 'train_cfg.val_interval=100', 'randomness.seed=0'],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    ranks = [torch.load(work / f'rank{r}_params.pt') for r in (0, 1)]
+    ranks = _train_two_ranks(cfg, work)
     for r, res in enumerate(ranks):
         assert res['info'] == dict(rank=r, world_size=2, wrapped='MMDistributedDataParallel',
                                    iters=4)
@@ -62,16 +69,8 @@ def test_two_gloo_ranks_train_the_paper_vehicle_config(tiny_root, tmp_path):
     base = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_vehicle.py'
     cfg = write_tiny_config(tmp_path / 'dist_vehicle.py', tiny_root, base=str(base), epochs=1,
                             train=3, val=1)
-    work = tmp_path / 'work'
-    env = dict(os.environ, PYTHON=sys.executable, PORT=str(_free_port()), OMP_NUM_THREADS='1',
-               TRAIN_PY=str(REPO / 'tests' / 'tools' / 'dist_train_worker.py'))
-    proc = subprocess.run(
-        ['bash', str(REPO / 'tools' / 'dist_train.sh'), str(cfg), '2', '--work-dir', str(work),
-         '--cfg-options', 'train_cfg.val_interval=100', 'randomness.seed=0',
-         'custom_hooks=[]', 'default_hooks.checkpoint.save_best=None'],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    ranks = [torch.load(work / f'rank{r}_params.pt') for r in (0, 1)]
+    ranks = _train_two_ranks(cfg, tmp_path / 'work', 'custom_hooks=[]',
+                             'default_hooks.checkpoint.save_best=None', timeout=900)
     for r, res in enumerate(ranks):
         assert res['info'] == dict(rank=r, world_size=2, wrapped='MMDistributedDataParallel',
                                    iters=2)
