@@ -5,12 +5,13 @@ with ``custom_imports = dict(imports=['projects.GaussianLSS.gaussianlss'])``. It
 need the compiled ``ops._C`` extension: the splatting op reports a missing build at its
 first call.
 """
-from . import (backbones, bev_decoders, datasets, detectors, engine, evaluation, heads, losses,
-               necks, segmentors, task_modules, view_transforms)
+from . import (backbones, bev_decoders, data_preprocessors, datasets, detectors, engine,
+               evaluation, heads, losses, necks, segmentors, task_modules, view_transforms)
 
 __version__ = '0.1.0'
 
 __all__ = [
-    'backbones', 'bev_decoders', 'datasets', 'detectors', 'engine', 'evaluation', 'heads',
-    'losses', 'necks', 'segmentors', 'task_modules', 'view_transforms', '__version__',
+    'backbones', 'bev_decoders', 'data_preprocessors', 'datasets', 'detectors', 'engine',
+    'evaluation', 'heads', 'losses', 'necks', 'segmentors', 'task_modules', 'view_transforms',
+    '__version__',
 ]
