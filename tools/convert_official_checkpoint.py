@@ -56,6 +56,12 @@ theirs                                                 ours
 ``pts_bbox_head.{init_query_bbox,label_enc}``          ``bbox_head.*``
 =====================================================  =========================================
 
+Their class order (car, truck, construction_vehicle, bus, trailer, barrier, motorcycle,
+bicycle, pedestrian, traffic_cone) is not mmdet3d's (car, truck, trailer, bus,
+construction_vehicle, bicycle, motorcycle, pedestrian, traffic_cone, barrier): the rows of the
+classifier's last layer (``decoder_layer.cls_branch.<last>``) and the class rows of
+``label_enc`` (its last row, "no object", stays last) are permuted into the order of the
+target config's ``class_names``; a class of ours that they do not have is an error.
 Their ``pts_bbox_head.code_weights`` (frozen) are dropped; their ``encoder.bins`` (depth-bin
 centres) are checked against the target's and dropped. Their BEV has rows along y and columns
 along x of the LiDAR frame, as ours, so nothing is flipped (docs/reproduction.md, "Official
@@ -67,6 +73,7 @@ import argparse
 import re
 import sys
 from pathlib import Path
+from typing import Sequence
 
 import torch
 
@@ -236,13 +243,15 @@ def _check_target(key: str, ours: str, value: torch.Tensor, own: dict, out: dict
                               f'{tuple(own[ours].shape)}')
 
 
-def convert(src: dict, model: torch.nn.Module) -> tuple[dict[str, torch.Tensor], dict]:
+def convert(src: dict, model: torch.nn.Module, classes: Sequence[str] | None = None
+            ) -> tuple[dict[str, torch.Tensor], dict]:
     """Our state dict for ``model`` from their checkpoint ``src``: a segmentation checkpoint
     onto a built segmentor of an ``_official`` config, a detection checkpoint
-    (:func:`checkpoint_kind`) onto a ``GaussianLSSBEVFormerDet`` (:func:`convert_detection`);
-    raises :class:`ConversionError` naming any key that does not fit."""
+    (:func:`checkpoint_kind`) onto a ``GaussianLSSBEVFormerDet`` (:func:`convert_detection`,
+    ``classes``: the target's class order); raises :class:`ConversionError` naming any key
+    that does not fit."""
     if checkpoint_kind(src) == 'detection':
-        return convert_detection(src, model)
+        return convert_detection(src, model, classes)
     if not hasattr(model, 'bev_decoder'):
         raise ConversionError('a segmentation checkpoint needs a segmentor of an _official '
                               'segmentation config (the target model has no bev_decoder)')
@@ -288,6 +297,12 @@ _DET_BRANCHES = {'feats': 'feat_branch', 'depth': 'depth_branch', 'opacity': 'op
 # their frozen L1 weights (an nn.Parameter with requires_grad=False; ours a config value)
 _DET_DROPPED = ('pts_bbox_head.code_weights', )
 _DET_BINS = _ENC + 'bins'  # their bin centres, a persistent buffer: checked against ours
+# their config's class_names (configs/r50_nuimg_704x256.py): the order of their class rows
+THEIR_DET_CLASSES = ('car', 'truck', 'construction_vehicle', 'bus', 'trailer', 'barrier',
+                     'motorcycle', 'bicycle', 'pedestrian', 'traffic_cone')
+# mmdet3d's NuScenesDataset order, which our detection configs use
+MMDET3D_DET_CLASSES = ('car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle',
+                       'motorcycle', 'pedestrian', 'traffic_cone', 'barrier')
 
 
 class DetectionKeyMap:
@@ -357,16 +372,47 @@ def detection_state(src: dict) -> dict[str, torch.Tensor]:
     return state
 
 
-def convert_detection(src: dict, model: torch.nn.Module) -> tuple[dict[str, torch.Tensor], dict]:
+def class_permutation(classes: Sequence[str]) -> list[int]:
+    """``perm[i]``: the row of their class tensors that holds our class ``classes[i]``."""
+    unknown = [c for c in classes if c not in THEIR_DET_CLASSES]
+    if unknown or len(set(classes)) != len(classes):
+        detail = f'; unknown: {unknown}' if unknown else ''
+        raise ConversionError(f'the target classes {list(classes)} must be distinct names '
+                              f'from their checkpoint\'s {list(THEIR_DET_CLASSES)}{detail}')
+    return [THEIR_DET_CLASSES.index(c) for c in classes]
+
+
+def _class_rows(state: dict[str, torch.Tensor]) -> dict[str, int]:
+    """Their tensors whose leading rows are classes -> how many rows follow the classes (the
+    classifier's last Linear: 0; ``label_enc``: 1, its "no object" row)."""
+    cls = [(int(m[1]), key) for key in state
+           if (m := re.fullmatch(re.escape(_DEC) + r'cls_branch\.(\d+)\.(weight|bias)', key))]
+    last = max((i for i, _ in cls), default=None)
+    rows = {key: 0 for i, key in cls if i == last}
+    if 'pts_bbox_head.label_enc.weight' in state:
+        rows['pts_bbox_head.label_enc.weight'] = 1
+    return rows
+
+
+def convert_detection(src: dict, model: torch.nn.Module, classes: Sequence[str] | None = None
+                      ) -> tuple[dict[str, torch.Tensor], dict]:
     """Our state dict for a built ``GaussianLSSBEVFormerDet`` from their detection checkpoint.
 
-    Every tensor by name and unchanged (see the module docstring); their ``code_weights`` are
-    dropped, their depth-bin centres checked against the target's. Raises
-    :class:`ConversionError` naming any key that does not fit."""
+    Every tensor by name (see the module docstring), unchanged except the class rows, which
+    are put in the order of ``classes`` (default: mmdet3d's nuScenes order); their
+    ``code_weights`` are dropped, their depth-bin centres checked against the target's.
+    Raises :class:`ConversionError` naming any key that does not fit."""
     if not hasattr(model, 'bbox_head') or not hasattr(model, 'view_transform'):
         raise ConversionError('a detection checkpoint needs a GaussianLSSBEVFormerDet (the '
                               'target model has no bbox_head / view_transform)')
+    classes = tuple(MMDET3D_DET_CLASSES if classes is None else classes)
+    num_classes = getattr(model.bbox_head, 'num_classes', len(classes))
+    if len(classes) != num_classes:
+        raise ConversionError(f'{len(classes)} target classes {list(classes)} for a head with '
+                              f'num_classes={num_classes}')
+    perm = torch.tensor(class_permutation(classes))
     state = detection_state(src)
+    class_rows = _class_rows(state)
     key_map = DetectionKeyMap(model)
     own = model.state_dict()
     out: dict[str, torch.Tensor] = {}
@@ -387,12 +433,20 @@ def convert_detection(src: dict, model: torch.nn.Module) -> tuple[dict[str, torc
             continue
         ours = key_map(key)
         _check_target(key, ours, value, own, out)
+        if key in class_rows:
+            if value.shape[0] != len(THEIR_DET_CLASSES) + class_rows[key]:
+                raise ConversionError(
+                    f'their {key!r} has {value.shape[0]} rows; their '
+                    f'{len(THEIR_DET_CLASSES)} classes need {len(THEIR_DET_CLASSES)} + '
+                    f'{class_rows[key]}')
+            value = torch.cat([value[perm], value[len(THEIR_DET_CLASSES):]])
         out[ours] = value.clone()
     missing = [k for k in own if k not in out]
     if missing:
         raise ConversionError(f'{len(missing)} tensors of our model get no value from the '
                               f'source, e.g. {missing[:5]}')
-    return out, dict(kind='detection', source_tensors=len(state), dropped_tensors=dropped)
+    return out, dict(kind='detection', source_tensors=len(state), dropped_tensors=dropped,
+                     classes=list(classes), permuted_tensors=sorted(class_rows))
 
 
 def build_model(config: str) -> torch.nn.Module:
@@ -404,6 +458,19 @@ def build_model(config: str) -> torch.nn.Module:
     cfg = Config.fromfile(config)
     import projects.GaussianLSS.gaussianlss  # noqa: F401  (registers the plugin)
     return MODELS.build(cfg.model)
+
+
+def config_classes(config: str) -> list[str] | None:
+    """The class order of a config: its ``class_names`` (our dataset bases define it), else
+    the training set's ``metainfo.classes``, else None."""
+    from mmengine.config import Config
+
+    cfg = Config.fromfile(config)
+    if cfg.get('class_names'):
+        return list(cfg.class_names)
+    classes = cfg.get('train_dataloader', {}).get('dataset', {}).get('metainfo', {}).get(
+        'classes')
+    return list(classes) if classes else None
 
 
 def _shown(path: Path) -> str:
@@ -432,7 +499,8 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(config).is_file():
         parser.error(f'the config {config} (for a {kind} checkpoint) does not exist')
     try:
-        state, info = convert(src, build_model(config))
+        classes = config_classes(config) if kind == 'detection' else None
+        state, info = convert(src, build_model(config), classes)
     except ConversionError as exc:
         print(f'convert_official_checkpoint: {src_path}: {exc}', file=sys.stderr)
         return 1
@@ -440,7 +508,8 @@ def main(argv: list[str] | None = None) -> int:
                                                 **info)), args.dst)
     if kind == 'detection':
         left = f'{len(info["dropped_tensors"])} checked or unused tensors left out: ' + \
-            ', '.join(info['dropped_tensors'])
+            ', '.join(info['dropped_tensors']) + '; class rows put in the order ' + \
+            ', '.join(info['classes'])
     else:
         left = f'{info["dropped_wrapper_tensors"]} loss/metric tensors left out'
     print(f'wrote {args.dst}: {len(state)} tensors from {info["source_tensors"]} of '

@@ -349,8 +349,13 @@ def test_every_tensor_of_their_detection_checkpoint_lands_in_our_detector(conv, 
     src = _authors_det_checkpoint()
     assert conv.checkpoint_kind(src) == 'detection'
     state, info = conv.convert(src, det_model)
-    assert info == dict(kind='detection', source_tensors=DET_TENSORS, dropped_tensors=[
-        'pts_bbox_head.code_weights', 'pts_bbox_head.transformer.encoder.bins'])
+    assert info == dict(
+        kind='detection', source_tensors=DET_TENSORS,
+        dropped_tensors=['pts_bbox_head.code_weights', 'pts_bbox_head.transformer.encoder.bins'],
+        classes=list(conv.MMDET3D_DET_CLASSES),
+        permuted_tensors=['pts_bbox_head.label_enc.weight',
+                          'pts_bbox_head.transformer.decoder.decoder_layer.cls_branch.6.bias',
+                          'pts_bbox_head.transformer.decoder.decoder_layer.cls_branch.6.weight'])
     assert len(state) == DET_TENSORS - 2
     det_model.load_state_dict(state, strict=True)  # nothing missing, nothing extra
     theirs = src['state_dict']
@@ -376,9 +381,46 @@ def test_every_tensor_of_their_detection_checkpoint_lands_in_our_detector(conv, 
              layer + 'cross_attn.sampling_offsets.bias'),
             ('bbox_head.layer.ffn.layers.0.0.weight', layer + 'ffn.layers.0.0.weight'),
             ('bbox_head.layer.reg_branch.4.bias', layer + 'reg_branch.4.bias'),
-            ('bbox_head.init_query_bbox.weight', 'pts_bbox_head.init_query_bbox.weight'),
-            ('bbox_head.label_enc.weight', 'pts_bbox_head.label_enc.weight')):
+            ('bbox_head.layer.cls_branch.3.weight', layer + 'cls_branch.3.weight'),
+            ('bbox_head.init_query_bbox.weight', 'pts_bbox_head.init_query_bbox.weight')):
         assert torch.equal(state[ours], theirs[their]), ours  # unchanged: no flip needed
+
+
+def test_detection_class_rows_follow_the_target_class_order(conv, det_model):
+    """Their classifier rows and label-embedding rows are in their config's class order;
+    ours come out in the target's (mmdet3d's by default, or the ``classes`` given), the "no
+    object" embedding row last in both."""
+    src = _authors_det_checkpoint(seed=2)
+    theirs = src['state_dict']
+    cls = 'pts_bbox_head.transformer.decoder.decoder_layer.cls_branch.6.'
+    ours_of = {'bbox_head.layer.cls_branch.6.weight': cls + 'weight',
+               'bbox_head.layer.cls_branch.6.bias': cls + 'bias',
+               'bbox_head.label_enc.weight': 'pts_bbox_head.label_enc.weight'}
+    their_order = ['car', 'truck', 'construction_vehicle', 'bus', 'trailer', 'barrier',
+                   'motorcycle', 'bicycle', 'pedestrian', 'traffic_cone']
+    for classes in (None, ['pedestrian', 'car', 'barrier', 'bus', 'truck', 'trailer',
+                           'bicycle', 'motorcycle', 'traffic_cone', 'construction_vehicle']):
+        state, info = conv.convert(src, det_model, classes)
+        names = classes or ['car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle',
+                            'motorcycle', 'pedestrian', 'traffic_cone', 'barrier']
+        assert info['classes'] == names
+        for ours, their in ours_of.items():
+            for row, name in enumerate(names):
+                assert torch.equal(state[ours][row], theirs[their][their_order.index(name)]), \
+                    (ours, name)
+        assert torch.equal(state['bbox_head.label_enc.weight'][10],
+                           theirs['pts_bbox_head.label_enc.weight'][10])
+    with pytest.raises(conv.ConversionError, match=re.escape("unknown: ['van']")):
+        conv.convert(src, det_model, ['van'] + names[1:])
+    with pytest.raises(conv.ConversionError, match='num_classes=10'):
+        conv.convert(src, det_model, names[:9])
+    with pytest.raises(conv.ConversionError, match='distinct'):
+        conv.convert(src, det_model, ['car'] + names[:9])
+
+
+def test_detection_config_classes_are_read_from_the_config(conv):
+    official = REPO / 'configs' / 'detection' / 'gaussianlss_r50_256x704_official_nus.py'
+    assert conv.config_classes(str(official)) == list(conv.MMDET3D_DET_CLASSES)
 
 
 def test_their_detection_state_dict_without_the_mmcv_wrapper_converts_too(conv, det_model):
@@ -559,7 +601,8 @@ def test_converted_decoder_layer_computes_what_their_layer_computes(conv, det_mo
     for k, v in state.items():
         if v.is_floating_point() and v.dim() == 2 and 'decoder_layer' in k:
             state[k] = v * (1.0 / v.shape[1]) ** 0.5
-    converted, _ = conv.convert(src, det_model)
+    # their class order kept (identity permutation): the logits compare column by column
+    converted, _ = conv.convert(src, det_model, conv.THEIR_DET_CLASSES)
     det_model.load_state_dict(converted, strict=True)
     det_model.eval()
     theirs = _their_decoder_layer(state)
