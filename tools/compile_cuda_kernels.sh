@@ -83,7 +83,7 @@ SCHEMA="$ROOT/ops/csrc/rasterize_bev_gaussians.cpp"
 # Nothing to do when the sources, this script and the settings are those of the last run that
 # passed (FORCE_RECOMPILE=1 checks anyway).
 STAMP="$PREFIX.stamp"
-stamp="$(cat "$0" "$ROOT"/ops/csrc/cuda/* "$ROOT"/ops/csrc/*.h "$SCHEMA" 2>/dev/null | sha256sum |
+stamp="$(cat "$0" "$ROOT"/ops/csrc/cuda/*.* "$ROOT"/ops/csrc/*.h "$SCHEMA" 2>/dev/null | sha256sum |
   cut -d' ' -f1) $ARCHS $EXTRA_FLAGS ${SKIP_BINDING_CHECK:-0} $NVCC_VERSION"
 if [[ "${FORCE_RECOMPILE:-0}" != 1 && -f "$STAMP" && "$(cat "$STAMP")" == "$stamp" ]]; then
   echo "compile_cuda_kernels: up to date (nothing changed since the last successful check)"

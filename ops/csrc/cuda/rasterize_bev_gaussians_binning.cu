@@ -3,11 +3,9 @@
 // stable sort on descending opacity; for "sum" its index, the CPU kernel's summation order),
 // duplication into 64-bit (sample * tiles + tile, rank) keys, a CUB radix sort of those keys
 // and the [start, end) range of every tile in the sorted list.
-// CUDA runtime and CUB only.
-#include <cub/device/device_radix_sort.cuh>
-#include <cub/device/device_scan.cuh>
-
+// CUDA runtime and CUB (behind rasterize_bev_gaussians_device_algorithms.cuh) only.
 #include "rasterize_bev_gaussians_common.cuh"
+#include "rasterize_bev_gaussians_device_algorithms.cuh"
 
 namespace gaussian_lss {
 namespace cuda {
@@ -220,39 +218,39 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_CUDA_TRY(cudaMemsetAsync(first_bad, 0xff, sizeof(unsigned long long), stream),
                 "cudaMemsetAsync(error flag)");
 
-  preprocess_kernel<T><<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, preprocess_kernel<T>)(
       n, in.means, in.covs, in.opacities, in.batch_ids, in.batch_size, height, width, conic,
       radius, tile_rect, touched, okeys_in, order_in, first_bad);
   GLSS_LAUNCH_CHECK("preprocess_kernel launch");
 
   // Inclusive prefix sum of the per-Gaussian tile counts (int64: cannot overflow).
   std::size_t scan_bytes = 0;
-  GLSS_CUDA_TRY(cub::DeviceScan::InclusiveSum(nullptr, scan_bytes, touched, offsets,
+  GLSS_CUDA_TRY(device::inclusive_sum(nullptr, scan_bytes, touched, offsets,
                                               static_cast<int>(n), stream),
-                "cub::DeviceScan::InclusiveSum (size query)");
+                "device::inclusive_sum (size query)");
   char* scan_temp = nullptr;
   GLSS_RESULT_TRY(take(scratch, scan_bytes, &scan_temp, "scan temp"));
-  GLSS_CUDA_TRY(cub::DeviceScan::InclusiveSum(scan_temp, scan_bytes, touched, offsets,
+  GLSS_CUDA_TRY(device::inclusive_sum(scan_temp, scan_bytes, touched, offsets,
                                               static_cast<int>(n), stream),
-                "cub::DeviceScan::InclusiveSum");
+                "device::inclusive_sum");
 
   const bool by_opacity = in.blend == Blend::kAlpha;
   if (by_opacity) {
     // Stable radix sort on the descending-opacity key; values start as 0..N-1, so ties keep
     // the lower index first, exactly a stable sort on -o.
     std::size_t osort_bytes = 0;
-    GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(nullptr, osort_bytes, okeys_in, okeys_out,
+    GLSS_CUDA_TRY(device::sort_pairs(nullptr, osort_bytes, okeys_in, okeys_out,
                                                   order_in, order_out, static_cast<int>(n), 0,
                                                   static_cast<int>(8 * sizeof(OKey)), stream),
-                  "cub::DeviceRadixSort::SortPairs(opacity) (size query)");
+                  "device::sort_pairs(opacity) (size query)");
     char* osort_temp = nullptr;
     GLSS_RESULT_TRY(take(scratch, osort_bytes, &osort_temp, "opacity sort temp"));
-    GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(osort_temp, osort_bytes, okeys_in, okeys_out,
+    GLSS_CUDA_TRY(device::sort_pairs(osort_temp, osort_bytes, okeys_in, okeys_out,
                                                   order_in, order_out, static_cast<int>(n), 0,
                                                   static_cast<int>(8 * sizeof(OKey)), stream),
-                  "cub::DeviceRadixSort::SortPairs(opacity)");
+                  "device::sort_pairs(opacity)");
   }
-  rank_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, rank_kernel)(
       n, by_opacity ? order_out : nullptr, rank);
   GLSS_LAUNCH_CHECK("rank_kernel launch");
 
@@ -291,27 +289,27 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, ut, &values_in, "tile values"));
   GLSS_RESULT_TRY(take(scratch, ut, &point_list, "point list"));
 
-  duplicate_kernel<<<blocks_for(n, kThreads), kThreads, 0, stream>>>(
+  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, duplicate_kernel)(
       n, in.batch_ids, tile_rect, offsets, touched, rank, tiles_x, tiles_per_sample, rank_bits,
       keys_in, values_in);
   GLSS_LAUNCH_CHECK("duplicate_kernel launch");
 
   const int end_bit = rank_bits + tile_bits > 0 ? rank_bits + tile_bits : 1;
   std::size_t sort_bytes = 0;
-  GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(nullptr, sort_bytes, keys_in, keys_out,
+  GLSS_CUDA_TRY(device::sort_pairs(nullptr, sort_bytes, keys_in, keys_out,
                                                 values_in, point_list, static_cast<int>(total),
                                                 0, end_bit, stream),
-                "cub::DeviceRadixSort::SortPairs(tile keys) (size query)");
+                "device::sort_pairs(tile keys) (size query)");
   char* sort_temp = nullptr;
   GLSS_RESULT_TRY(
       take(scratch, sort_bytes, &sort_temp, "tile sort temp"));
-  GLSS_CUDA_TRY(cub::DeviceRadixSort::SortPairs(sort_temp, sort_bytes, keys_in, keys_out,
+  GLSS_CUDA_TRY(device::sort_pairs(sort_temp, sort_bytes, keys_in, keys_out,
                                                 values_in, point_list, static_cast<int>(total),
                                                 0, end_bit, stream),
-                "cub::DeviceRadixSort::SortPairs(tile keys)");
+                "device::sort_pairs(tile keys)");
 
-  ranges_kernel<<<blocks_for(total, kThreads), kThreads, 0, stream>>>(total, keys_out, rank_bits,
-                                                                       ranges);
+  GLSS_LAUNCH(blocks_for(total, kThreads), kThreads, 0, stream, ranges_kernel)(
+      total, keys_out, rank_bits, ranges);
   GLSS_LAUNCH_CHECK("ranges_kernel launch");
   out->point_list = point_list;
   return Result{};

@@ -1,8 +1,14 @@
 // Device helpers and the binning step shared by the forward and backward kernels.
-// CUDA runtime only: no torch / ATen header may be included here.
+// CUDA runtime only: no torch / ATen header may be included here. The emulation build
+// (emulation/README.md) compiles the same sources with the host compiler against
+// emulation/cuda_emulation.h instead of the CUDA runtime.
 #pragma once
 
+#if defined(GLSS_CUDA_EMULATION)
+#include "emulation/cuda_emulation.h"
+#else
 #include <cuda_runtime.h>
+#endif
 
 #include <cstddef>
 #include <cstdint>
@@ -37,6 +43,17 @@ inline Result failure(Status status, const char* where) {
     const cudaError_t glss_err_ = (expr);                                 \
     if (glss_err_ != cudaSuccess) return detail::cuda_failure(glss_err_, where); \
   } while (0)
+
+// Every kernel launch is written GLSS_LAUNCH(grid, block, shared_bytes, stream, kernel)(args...):
+// `<<<...>>>` under nvcc, the emulator's launcher in the emulation build. The kernel comes
+// last because a template-id such as `kernel<T, CH, kAlpha>` contains commas.
+#if defined(GLSS_CUDA_EMULATION)
+#define GLSS_LAUNCH(grid, block, shared_bytes, stream, ...) \
+  ::glss_emu::launch((grid), (block), (shared_bytes), (stream), __VA_ARGS__)
+#else
+#define GLSS_LAUNCH(grid, block, shared_bytes, stream, ...) \
+  __VA_ARGS__<<<(grid), (block), (shared_bytes), (stream)>>>
+#endif
 
 // After a kernel launch: launch-configuration errors show up in cudaGetLastError.
 #define GLSS_LAUNCH_CHECK(where) GLSS_CUDA_TRY(cudaGetLastError(), where)

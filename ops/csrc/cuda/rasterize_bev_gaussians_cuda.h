@@ -11,7 +11,11 @@
 // All pointers are device pointers to contiguous row-major arrays.
 #pragma once
 
+#if defined(GLSS_CUDA_EMULATION)
+#include "emulation/cuda_emulation.h"  // the test-only CPU emulation (emulation/README.md)
+#else
 #include <cuda_runtime_api.h>
+#endif
 
 #include <cstddef>
 #include <cstdint>
