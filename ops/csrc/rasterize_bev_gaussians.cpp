@@ -24,16 +24,8 @@
 #include "rasterize_bev_gaussians.h"
 
 TORCH_LIBRARY(gaussian_lss, m) {
-  m.def(
-      "rasterize_bev_gaussians_forward(Tensor means, Tensor covs, Tensor features, "
-      "Tensor opacities, Tensor batch_ids, int batch_size, int height, int width, "
-      "str blend) -> (Tensor out, Tensor final_T, Tensor n_contrib, Tensor state)");
-  m.def(
-      "rasterize_bev_gaussians_backward(Tensor grad_out, Tensor means, Tensor covs, "
-      "Tensor features, Tensor opacities, Tensor batch_ids, Tensor final_T, "
-      "Tensor n_contrib, int batch_size, int height, int width, str blend, "
-      "Tensor? state=None) "
-      "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)");
+  m.def(gaussian_lss::kForwardSchema);
+  m.def(gaussian_lss::kBackwardSchema);
 }
 
 namespace gaussian_lss {

@@ -17,6 +17,20 @@ constexpr double kMinAlpha = 1.0 / 255.0;    // a_i below this contributes nothi
 constexpr double kMinTransmittance = 1e-4;   // alpha blend stops before T would drop below
 constexpr double kFootprintSigmas = 3.0;     // radius = ceil(3 sqrt(lambda_max))
 
+// The schemas of the two ops, without their namespace: declared under gaussian_lss by
+// rasterize_bev_gaussians.cpp (and under gaussian_lss_emulated by the test-only CUDA emulation,
+// cuda/emulation/emulated_binding.cpp).
+constexpr const char* kForwardSchema =
+    "rasterize_bev_gaussians_forward(Tensor means, Tensor covs, Tensor features, "
+    "Tensor opacities, Tensor batch_ids, int batch_size, int height, int width, "
+    "str blend) -> (Tensor out, Tensor final_T, Tensor n_contrib, Tensor state)";
+constexpr const char* kBackwardSchema =
+    "rasterize_bev_gaussians_backward(Tensor grad_out, Tensor means, Tensor covs, "
+    "Tensor features, Tensor opacities, Tensor batch_ids, Tensor final_T, "
+    "Tensor n_contrib, int batch_size, int height, int width, str blend, "
+    "Tensor? state=None) "
+    "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)";
+
 // Elements of the forward's `state` output (int64, the same static shape on every backend).
 constexpr int64_t kStateSize = 8;
 
