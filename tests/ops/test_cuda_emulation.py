@@ -286,3 +286,28 @@ def test_emulated_cuda_kernels_have_no_data_race_tsan():
     res = cuda_emulation_build.run_tsan_driver('kernels')
     assert res.returncode == 0 and 'ThreadSanitizer' not in res.stderr, res.stderr[-6000:]
     assert res.stdout.count('grads') == 3, res.stdout
+
+
+# ------------------------------------------------------------------------------------------
+# Findings in the CUDA sources (each test failed before its fix).
+
+
+@pytest.mark.parametrize('blend', ['alpha', 'sum'])
+def test_emulated_cuda_inf_grad_out_at_unreached_pixels_keeps_gradients_finite(emulated, blend):
+    # Warp 0 of a tile is pixel rows 0-1. The Gaussian at (4.5, 0.5) (radius 2) reaches
+    # columns 2-6 of those rows, not pixel (1, 15), where grad_out is Inf: that pixel must not
+    # contribute (before the fix, its lane added 0 * Inf = NaN to the warp sum).
+    means = torch.tensor([[4.5, 0.5], [24.0, 8.0]])
+    covs = torch.tensor([[0.3, 0.0, 0.3], [2.0, 0.0, 2.0]])
+    feats = torch.tensor([[1.0, -2.0, 0.5], [0.3, 0.2, 0.1]])
+    opac = torch.tensor([0.8, 0.6])
+    inputs = [means, covs, feats, opac, torch.zeros(2, dtype=torch.int64)]
+    emu, cpu = forward_both(emulated, inputs, 1, 16, 32, blend)
+    assert_forward_identical(emu, cpu)
+    cot = torch.ones_like(emu[0])
+    cot[0, :, 1, 15] = math.inf
+    cot[0, 1, 15, 0] = -math.inf  # tile 0, warp 7: no Gaussian reaches it either
+    ge, gc = backward_both(emulated, inputs, emu, cpu, cot, 1, 16, 32, blend)
+    for g in gc:
+        assert torch.isfinite(g).all()
+    assert_grads_close(ge, gc, GRAD_RTOL[torch.float32])

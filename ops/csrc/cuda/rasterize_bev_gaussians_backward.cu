@@ -136,7 +136,9 @@ __global__ void __launch_bounds__(kBlockSize)
 #pragma unroll
       for (int k = 0; k < CH; ++k) {
         if (k < nc) {  // uniform
-          const T v = warp_allsum(w * gout[k]);
+          // Selected, not multiplied: a lane this Gaussian does not reach may hold an Inf
+          // grad_out, and 0 * Inf would make the warp's sum NaN (the CPU kernel skips it).
+          const T v = warp_allsum(active ? w * gout[k] : T(0));
           if (lane == k) mine_f = v;
         }
       }
