@@ -211,6 +211,26 @@ def test_emulated_cuda_tile_borders_and_off_grid(emulated):
             assert not grads[0][i].any() and not grads[2][i].any() and grads[3][i] == 0
 
 
+def test_emulated_cuda_footprints_starting_and_ending_on_tile_borders(emulated):
+    # One opaque Gaussian per sample (sigma 2 px, radius 6), its mean swept in quarter pixels
+    # along the diagonal so that its footprint's last row / column is the first of the second
+    # tile (mean in (9.5, 10.5]) or its first row / column the second tile's first (mean in
+    # [22.5, 23.5)); at those edge pixels alpha = exp(-4.5) > 1/255, so a tile rectangle one
+    # tile short drops visible pixels.
+    offsets = torch.arange(9.5, 23.75, 0.25)
+    n = offsets.numel()
+    means = torch.stack([offsets, offsets], 1)
+    covs = torch.tensor([[4.0, 0.0, 4.0]]).repeat(n, 1)
+    feats = torch.ones(n, 1)
+    opac = torch.ones(n)
+    inputs = [means, covs, feats, opac, torch.arange(n)]
+    emu, _, _ = check_against_cpu(emulated, inputs, n, 32, 32, 'sum')
+    # Every footprint pixel with alpha >= 1/255 is drawn: 13 x 13 pixels minus the corners.
+    drawn = (emu[0][:, 0] > 0).sum(dim=(1, 2))
+    ref, _ = reference_forward(*inputs, n, 32, 32, 'sum')
+    assert torch.equal(drawn, (ref[:, 0] > 0).sum(dim=(1, 2)))
+
+
 def test_emulated_cuda_early_termination_and_long_reverse_walk(emulated):
     # 600 Gaussians on one 16 x 16 tile: its list spans three shared batches of 256. Opaque
     # ones end most pixels' walks early (T < 1e-4), faint ones make other pixels composite
