@@ -23,6 +23,7 @@ from ops import _extension
 from ops.reference import rasterize_bev_gaussians_reference, reference_forward
 
 import cuda_emulation_build
+from test_rasterize_bev_gaussians import random_gaussians
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
                                 reason='ops._C is not built (python setup.py build_ext --inplace)')
@@ -46,26 +47,6 @@ def emulated():
 
 
 CPU = torch.ops.gaussian_lss
-
-
-def random_gaussians(n, channels, height, width, batch=1, dtype=torch.float32, seed=0,
-                     var_range=(0.3, 6.0)):
-    """Random Gaussians over (and up to 3 px beyond) the grid; every 7th opacity is exactly 1
-    (ties in the opacity sort)."""
-    g = torch.Generator().manual_seed(seed)
-    means = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor(
-        [width + 6.0, height + 6.0], dtype=torch.float64) - 3.0
-    lo, hi = var_range
-    a = lo + (hi - lo) * torch.rand(n, generator=g, dtype=torch.float64)
-    b = lo + (hi - lo) * torch.rand(n, generator=g, dtype=torch.float64)
-    th = math.pi * torch.rand(n, generator=g, dtype=torch.float64)
-    c, s = torch.cos(th), torch.sin(th)
-    covs = torch.stack([a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c], 1)
-    feats = torch.randn(n, channels, generator=g, dtype=torch.float64)
-    opac = 0.05 + 0.95 * torch.rand(n, generator=g, dtype=torch.float64)
-    opac[::7] = 1.0
-    bids = torch.randint(0, batch, (n,), generator=g)
-    return [t.to(dtype) for t in (means, covs, feats, opac)] + [bids]
 
 
 def forward_both(ops, inputs, batch, height, width, blend):
@@ -151,8 +132,8 @@ def test_emulated_cuda_matches_reference(emulated, blend, dtype):
                                           (33, 16)])
 def test_emulated_cuda_grid_sizes(emulated, height, width):
     n = 30 if height * width <= 2500 else 60
-    inputs = random_gaussians(n, 3, height, width, batch=1, seed=height + width,
-                              var_range=(0.5, 20.0))
+    inputs = random_gaussians(n, 3, height, width, batch=1, dtype=torch.float32,
+                              seed=height + width, var_range=(0.5, 20.0))
     check_against_cpu(emulated, inputs, 1, height, width, 'alpha')
 
 
@@ -161,14 +142,14 @@ def test_emulated_cuda_grid_sizes(emulated, height, width):
 
 
 def test_emulated_cuda_empty_samples_and_no_gaussians(emulated):
-    inputs = random_gaussians(20, 4, 16, 24, batch=1, seed=5)
+    inputs = list(random_gaussians(20, 4, 16, 24, batch=1, dtype=torch.float32, seed=5))
     inputs[4] = torch.where(inputs[4] == 0, 2, 0)  # samples 0 and 2 get everything, 1 nothing
     emu, _, _ = check_against_cpu(emulated, inputs, 3, 16, 24, 'alpha')
     assert torch.equal(emu[0][1], torch.zeros_like(emu[0][1]))
     assert torch.equal(emu[1][1], torch.ones_like(emu[1][1]))
     assert not emu[2][1].any()
     for blend in ('alpha', 'sum'):
-        empty = random_gaussians(0, 3, 8, 8, seed=0)
+        empty = random_gaussians(0, 3, 8, 8, dtype=torch.float32, seed=0)
         out, final_t, n_contrib, _ = emulated.rasterize_bev_gaussians_forward(*empty, 2, 8, 8,
                                                                               blend)
         assert out.shape == (2, 3, 8, 8) and not out.any() and not n_contrib.any()
@@ -179,7 +160,7 @@ def test_emulated_cuda_empty_samples_and_no_gaussians(emulated):
 
 
 def test_emulated_cuda_bad_batch_id_error(emulated):
-    inputs = random_gaussians(10, 2, 8, 8, batch=2, seed=6)
+    inputs = list(random_gaussians(10, 2, 8, 8, batch=2, dtype=torch.float32, seed=6))
     inputs[4][7] = 5
     inputs[4][3] = -1
     with pytest.raises(ValueError, match=r'forward \(CUDA emulation\): batch_ids must lie in '
@@ -260,7 +241,8 @@ def test_emulated_cuda_early_termination_and_long_reverse_walk(emulated):
 def test_emulated_cuda_results_do_not_depend_on_thread_schedule(emulated):
     # A missing barrier shows as stale shared data in one schedule or the other; correct
     # kernels give the same forward bits and the same gradients (up to atomics) in both.
-    inputs = random_gaussians(300, 33, 20, 20, batch=1, seed=9, var_range=(0.5, 30.0))
+    inputs = random_gaussians(300, 33, 20, 20, batch=1, dtype=torch.float32, seed=9,
+                              var_range=(0.5, 30.0))
     results = []
     try:
         for order in (0, 1):
@@ -281,7 +263,7 @@ def test_emulated_cuda_results_do_not_depend_on_thread_schedule(emulated):
 
 
 def test_emulated_cuda_forward_is_bitwise_reproducible(emulated):
-    inputs = random_gaussians(80, 20, 30, 30, batch=2, seed=10)
+    inputs = random_gaussians(80, 20, 30, 30, batch=2, dtype=torch.float32, seed=10)
     a = emulated.rasterize_bev_gaussians_forward(*inputs, 2, 30, 30, 'alpha')
     b = emulated.rasterize_bev_gaussians_forward(*inputs, 2, 30, 30, 'alpha')
     for x, y in zip(a[:3], b[:3]):
