@@ -284,6 +284,11 @@ def test_emulated_cuda_kernels_have_no_data_race_tsan():
     assert 'neighbour_kernel' in racy.stderr
     clean = cuda_emulation_build.run_tsan_driver('selftest-ok')
     assert clean.returncode == 0 and 'ThreadSanitizer' not in clean.stderr, clean.stderr[-3000:]
+    # A barrier that one thread never reaches fails the launch with a description.
+    divergent = cuda_emulation_build.run_tsan_driver('selftest-divergent')
+    assert divergent.returncode == 0, divergent.stdout + divergent.stderr[-3000:]
+    assert ('deadlock: 63 threads wait at a block barrier, 0 at a warp operation, 1 have '
+            'exited') in divergent.stdout, divergent.stdout
     # The real kernels: binning, forward, backward, both blends, float and double.
     res = cuda_emulation_build.run_tsan_driver('kernels')
     assert res.returncode == 0 and 'ThreadSanitizer' not in res.stderr, res.stderr[-6000:]

@@ -172,7 +172,9 @@ struct Run {
 };
 
 std::mutex launch_mutex;  // one launch at a time: __shared__ statics and the globals above
-Run run;
+// Never destroyed: fibers (and their stacks) live for the process, and freeing them at exit
+// would race, in TSan's eyes, with the fibers of a launch that faulted.
+Run& run = *new Run;
 cudaError_t last_error = cudaSuccess;
 std::string last_error_detail;
 int schedule_order = 0;
@@ -464,11 +466,10 @@ void run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t /*
   if (!ok) {
     set_error(cudaErrorLaunchFailure, "emulated kernel fault: " + run.error);
 #if GLSS_EMU_TSAN
-    // Abandoned fibers keep TSan state (ignore regions): start the next launch afresh.
-    for (Fiber& f : run.fibers) {
-      __tsan_destroy_fiber(f.tsan);
-      f.tsan = __tsan_create_fiber(0);
-    }
+    // Abandoned fibers may be inside an ignore region: give the next launch fresh TSan
+    // fibers. The old ones are never destroyed (TSan would report their open ignore region);
+    // a fault ends the run of a test driver anyway.
+    for (Fiber& f : run.fibers) f.tsan = __tsan_create_fiber(0);
 #endif
   }
   tsan_ignore_end();

@@ -7,6 +7,8 @@
 //   tsan_driver selftest-race  a kernel that reads its neighbour's shared-memory slot without
 //                              a barrier: ThreadSanitizer must report it (the check's control)
 //   tsan_driver selftest-ok    the same kernel with the barrier: no report
+//   tsan_driver selftest-divergent  a kernel whose thread 0 exits before a __syncthreads: the
+//                              launch must fail with the emulator's deadlock description
 //
 // Prints one checksum line per run and exits 0; ThreadSanitizer reports go to stderr.
 #include <cstdio>
@@ -126,14 +128,31 @@ int run_selftest() {
   return 0;
 }
 
+__global__ void divergent_kernel(int* out) {
+  if (threadIdx.x == 0) return;
+  __syncthreads();
+  out[threadIdx.x] = 1;
+}
+
+// Prints the launch error; exits 0 only when the launch failed as it must.
+int run_divergent() {
+  std::vector<int> out(64, 0);
+  GLSS_LAUNCH(1, 64, 0, nullptr, divergent_kernel)(out.data());
+  const cudaError_t err = cudaGetLastError();
+  std::printf("divergent launch: %s\n", cudaGetErrorString(err));
+  return err == cudaErrorLaunchFailure ? 0 : 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   const std::string mode = argc > 1 ? argv[1] : "";
   if (mode == "selftest-race") return run_selftest<false>();
   if (mode == "selftest-ok") return run_selftest<true>();
+  if (mode == "selftest-divergent") return run_divergent();
   if (mode != "kernels") {
-    std::fprintf(stderr, "usage: %s kernels | selftest-race | selftest-ok\n", argv[0]);
+    std::fprintf(stderr, "usage: %s kernels | selftest-race | selftest-ok | selftest-divergent\n",
+                 argv[0]);
     return 2;
   }
   int rc = 0;
