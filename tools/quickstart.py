@@ -93,24 +93,40 @@ def prepare_data(root: Path, preset: str, image_size, seed: int) -> dict:
 
 
 def build_cfg(args: argparse.Namespace, root: Path, work_dir: Path):
+    return load_cfg(CONFIGS[args.view_transform], root, work_dir, seed=args.seed,
+                    epochs=args.epochs, cfg_options=args.cfg_options)
+
+
+def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: int | None = None,
+             cfg_options: dict | None = None):
+    """A quickstart config pointed at ``root`` and ``work_dir``, seeded; ``epochs`` (when
+    given) replaces the schedule's length, the cosine period, the evaluation and checkpoint
+    interval with it."""
     from mmengine.config import Config
 
-    cfg = Config.fromfile(str(CONFIGS[args.view_transform]))
+    cfg = Config.fromfile(str(config))
     data_root = str(root).rstrip('/') + '/'
     cfg.data_root = data_root
     for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         cfg[split].dataset.data_root = data_root
+    for split in ('val_evaluator', 'test_evaluator'):
+        # the detection metric reads the devkit tables and writes its json under these
+        if 'ann_file' in cfg[split]:
+            cfg[split].data_root = data_root
+            cfg[split].ann_file = data_root + Path(cfg[split].ann_file).name
+        if 'jsonfile_prefix' in cfg[split]:
+            cfg[split].jsonfile_prefix = str(work_dir / 'results')
     cfg.work_dir = str(work_dir)
-    cfg.randomness = dict(seed=args.seed)
-    if args.epochs is not None:
-        cfg.train_cfg.max_epochs = args.epochs
-        cfg.train_cfg.val_interval = args.epochs
-        cfg.default_hooks.checkpoint.interval = args.epochs
+    cfg.randomness = dict(seed=seed)
+    if epochs is not None:
+        cfg.train_cfg.max_epochs = epochs
+        cfg.train_cfg.val_interval = epochs
+        cfg.default_hooks.checkpoint.interval = epochs
         for sched in cfg.param_scheduler:
             if sched.type == 'CosineAnnealingLR':
-                sched.T_max = sched.end = args.epochs
-    if args.cfg_options:
-        cfg.merge_from_dict(args.cfg_options)
+                sched.T_max = sched.end = epochs
+    if cfg_options:
+        cfg.merge_from_dict(cfg_options)
     return cfg
 
 

@@ -22,7 +22,7 @@
 # What differs from their code: docs/reproduction.md (the detection rows).
 _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevdet_r50.py',
-    '../_base_/default_runtime.py'
+    '../_base_/models/sparse_query_head.py', '../_base_/default_runtime.py'
 ]
 # theirs: point_cloud_range (-50, -50, -5, 50, 50, 3); the BEV, the queries' range and the
 # ground-truth filter all cover +-50 m
@@ -35,9 +35,11 @@ fpn_channels = 256
 model = dict(
     _delete_=True,
     type='GaussianLSSBEVFormerDet',
+    # theirs: GridMask(ratio=0.5, prob=0.7) on the normalised training images in the model
     data_preprocessor=dict(
         type='Det3DDataPreprocessor',
-        mean=[123.675, 116.28, 103.53], std=[58.395, 57.12, 57.375], bgr_to_rgb=True),
+        mean=[123.675, 116.28, 103.53], std=[58.395, 57.12, 57.375], bgr_to_rgb=True,
+        batch_augments=[dict(type='GaussianLSSGridMask', ratio=0.5, prob=0.7)]),
     # theirs: 4 stages, out_indices (2, 3) = C4 (1024 ch, stride 16) and C5 (2048, stride 32)
     img_backbone=dict(
         type='mmdet.ResNet', depth=50, num_stages=4, out_indices=(2, 3), frozen_stages=1,
@@ -58,20 +60,9 @@ model = dict(
         type='GaussianLSSTransform', in_channels=2 * fpn_channels, out_channels=embed_dims,
         image_size=image_size, depth_range=(1.0, 61.0), num_depth_bins=64,
         error_tolerance=0.5, opacity_threshold=0.01, bev_range=bev_range, bev_scales=(200,),
-        mid_channels=256, num_res_blocks=0, branch_conv_bias=(True, True, True),
-        ray_embedding=dict(), position_embedding=dict(), bev_convs=(7, 3)),
-    bbox_head=dict(
-        type='GaussianLSSSparseQueryHead', in_channels=embed_dims, num_classes=10,
-        num_query=900, embed_dims=embed_dims, num_layers=6, num_heads=8, num_points=4,
-        feedforward_channels=512, dropout=0.1, point_cloud_range=point_cloud_range,
-        num_reg_fcs=2, code_weights=[2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-        num_dn_groups=10, dn_box_noise=0.5, dn_label_noise=0.5, dn_weight=1.0,
-        bbox_coder=dict(type='GaussianLSSNMSFreeCoder',
-                        post_center_range=[-61.2, -61.2, -10.0, 61.2, 61.2, 10.0],
-                        max_num=300, score_threshold=0.05, num_classes=10),
-        loss_cls=dict(type='mmdet.FocalLoss', use_sigmoid=True, gamma=2.0, alpha=0.25,
-                      loss_weight=2.0),
-        loss_bbox=dict(type='mmdet.L1Loss', loss_weight=0.25)),
+        mid_channels=256, **_base_.detection_lifting),
+    bbox_head=dict(_base_.sparse_query_head, in_channels=embed_dims,
+                   point_cloud_range=point_cloud_range),
     # None: the head keeps its own matching cost (focal x2 + code-weighted L1 x0.25 over all
     # ten entries, theirs); a train_cfg here would replace the head's assigner
     train_cfg=None,

@@ -1,0 +1,40 @@
+"""tools/detection_quickstart.py: the quickstart detectors at one budget, NDS/mAP table."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+
+def test_detectors_train_the_same_iterations_and_report_devkit_metrics(tiny_nuscenes_root,
+                                                                       tmp_path, capsys):
+    from tools import detection_quickstart as dq
+
+    work = tmp_path / 'dq'
+    summary = dq.main(['--data-root', str(tiny_nuscenes_root), '--work-dir', str(work),
+                       '--epochs', '1', '--detectors', 'official', 'bevformer'])
+    results = summary['results']
+    assert list(results) == ['official', 'bevformer']
+    # 3 mini_train keyframes at batch 2: 2 iterations an epoch, for both
+    assert [r['iterations'] for r in results.values()] == [2, 2]
+    for name, r in results.items():
+        assert 0.0 <= r['nds'] <= 1.0 and 0.0 <= r['map'] <= 1.0, name
+        assert r['metrics'][dq.NDS_KEY] == r['nds']
+        sub = work / name / 'results' / 'pred_instances_3d' / 'results_nusc.json'
+        assert sub.is_file(), sub  # the submission lands in the detector's own folder
+        assert (work / name / 'config.py').is_file()
+    assert results['official']['config'] == 'configs/quickstart/official_quickstart_cpu.py'
+    assert json.loads((work / 'results.json').read_text())['results']['official']['nds'] == \
+        results['official']['nds']
+    table = capsys.readouterr().out
+    assert '| official | `configs/quickstart/official_quickstart_cpu.py` |' in table
+    assert '| bevformer |' in table
+
+
+def test_bad_arguments_stop_before_any_work(tmp_path):
+    from tools import detection_quickstart as dq
+
+    with pytest.raises(SystemExit):
+        dq.parse_args(['--epochs', '0'])
+    with pytest.raises(SystemExit):
+        dq.parse_args(['--detectors', 'centerpoint'])

@@ -1,0 +1,136 @@
+"""The three CPU-sized detectors trained at one budget on the synthetic nuScenes, with NDS/mAP.
+
+Usage::
+
+    python tools/detection_quickstart.py [--data-root data/nuscenes_synthetic] [--work-dir
+        work_dirs/detection_quickstart] [--epochs N] [--seed S] [--detectors NAME ...]
+        [--threads N] [--cfg-options key=value ...]
+
+The detectors (``configs/quickstart/``) share the backbone (RegNetX-200MF, random init), the
+96x256 images, the 32-channel image features, the data pipeline, the optimiser and the
+schedule; they differ in what follows the image features:
+
+* ``bevdet``: GaussianLSS, a SECOND BEV encoder and mmdet3d's CenterHead
+  (``bevdet_quickstart_cpu.py``);
+* ``bevformer``: the same BEV encoder and the BEVFormer-style query head
+  (``bevformer_quickstart_cpu.py``);
+* ``official``: the authors' detector shrunk (their lifting options, no BEV encoder,
+  ``GaussianLSSSparseQueryHead``; ``official_quickstart_cpu.py``).
+
+Each one trains for ``--epochs`` epochs on mini_train (the same iterations for all: 160
+samples at batch 2 = 80 per epoch), then ``Runner.test`` evaluates the last checkpoint on the
+held-out mini_val scenes with mmdet3d's ``NuScenesMetric`` (the devkit's NDS and mAP). The
+dataset is generated and converted first when ``--data-root`` has none (as
+``tools/quickstart.py``). Written into ``--work-dir``: one folder per detector (its config,
+log, checkpoint, ``results_nusc.json``) and ``results.json`` with every metric and wall time;
+the table is printed at the end.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tools.quickstart import REPO_ROOT, load_cfg, prepare_data  # noqa: E402
+
+DETECTORS = {
+    'bevdet': REPO_ROOT / 'configs/quickstart/bevdet_quickstart_cpu.py',
+    'bevformer': REPO_ROOT / 'configs/quickstart/bevformer_quickstart_cpu.py',
+    'official': REPO_ROOT / 'configs/quickstart/official_quickstart_cpu.py',
+}
+NDS_KEY = 'NuScenes metric/pred_instances_3d_NuScenes/NDS'
+MAP_KEY = 'NuScenes metric/pred_instances_3d_NuScenes/mAP'
+
+
+def log(msg: str) -> None:
+    print(f'[detection_quickstart {time.strftime("%H:%M:%S")}] {msg}', flush=True)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    from mmengine.config import DictAction
+
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--data-root', default='data/nuscenes_synthetic',
+                   help='synthetic nuScenes root (generated when absent)')
+    p.add_argument('--work-dir', default='work_dirs/detection_quickstart')
+    p.add_argument('--epochs', type=int, default=5,
+                   help='epochs for every detector (default 5 = 400 iterations)')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--detectors', nargs='+', default=list(DETECTORS), choices=list(DETECTORS))
+    p.add_argument('--threads', type=int, default=1,
+                   help='torch intra-op threads of the main process (see tools/quickstart.py)')
+    p.add_argument('--cfg-options', nargs='+', action=DictAction,
+                   help='overrides applied to every detector')
+    args = p.parse_args(argv)
+    if args.epochs < 1 or args.threads < 1:
+        p.error(f'--epochs and --threads must be >= 1 (got {args.epochs}, {args.threads})')
+    return args
+
+
+def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> dict:
+    from mmengine.runner import Runner
+
+    cfg = load_cfg(DETECTORS[name], root, work_dir, seed=args.seed, epochs=args.epochs,
+                   cfg_options=args.cfg_options)
+    cfg.train_cfg.val_interval = args.epochs + 1  # evaluated once, by Runner.test below
+    cfg.dump(str(work_dir / 'config.py'))
+    log(f'{name}: training for {args.epochs} epochs '
+        f'({DETECTORS[name].relative_to(REPO_ROOT)}) ...')
+    t = time.perf_counter()
+    runner = Runner.from_cfg(cfg)
+    runner.train()
+    train_s = time.perf_counter() - t
+    iters = runner.train_loop.iter
+    log(f'{name}: evaluating on mini_val ...')
+    t = time.perf_counter()
+    metrics = {k: float(v) for k, v in runner.test().items()}
+    test_s = time.perf_counter() - t
+    missing = [k for k in (NDS_KEY, MAP_KEY) if k not in metrics]
+    if missing:
+        raise KeyError(f'{name}: the test metrics have no {missing}; got {sorted(metrics)}')
+    params = sum(p.numel() for p in runner.model.parameters())
+    return dict(config=str(DETECTORS[name].relative_to(REPO_ROOT)), nds=metrics[NDS_KEY],
+                map=metrics[MAP_KEY], metrics=metrics, iterations=iters, params=params,
+                train_s=train_s, test_s=test_s)
+
+
+def table(results: dict) -> str:
+    rows = ['| detector | config | params | iterations | NDS | mAP | train min |',
+            '|---|---|---:|---:|---:|---:|---:|']
+    for name, r in results.items():
+        rows.append(f'| {name} | `{r["config"]}` | {r["params"] / 1e6:.2f} M | '
+                    f'{r["iterations"]} | {r["nds"]:.4f} | {r["map"]:.4f} | '
+                    f'{r["train_s"] / 60:.1f} |')
+    return '\n'.join(rows)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    import torch
+    torch.set_num_threads(args.threads)
+    root = Path(args.data_root).resolve()
+    out = Path(args.work_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    prepare_data(root, 'default', None, args.seed)
+    results = {}
+    for name in args.detectors:
+        work_dir = out / name
+        work_dir.mkdir(parents=True, exist_ok=True)
+        results[name] = run_one(name, args, root, work_dir)
+        log(f'{name}: NDS {results[name]["nds"]:.4f}, mAP {results[name]["map"]:.4f}')
+    summary = dict(results=results, epochs=args.epochs, seed=args.seed, data_root=str(root),
+                   torch_threads=torch.get_num_threads(), load_average=os.getloadavg(),
+                   cpu_count=os.cpu_count())
+    (out / 'results.json').write_text(json.dumps(summary, indent=2))
+    print(table(results), flush=True)
+    return summary
+
+
+if __name__ == '__main__':
+    main()
