@@ -14,7 +14,7 @@
 #     develop, CUDA): upstream's package imports bev_pool and voxelization unconditionally,
 #     although the camera-only model calls neither. LiDAR-camera fusion (BEVFusion's own
 #     config with type='GaussianLSSBEVFusionCamera') also needs CUDA sparse convolution
-#     (spconv or mmcv's sparse ops): it cannot run on a CPU-only machine.
+#     (spconv, or mmcv's sparse ops, which stop on a CPU): it cannot run on a CPU-only machine.
 #   * nuScenes infos made by mmdet3d's tools/create_data.py (BEVFusion's data_root
 #     data/nuscenes/).
 #   MMDET3D_ROOT=~/mmdetection3d PYTHONPATH=~/mmdetection3d:$PYTHONPATH \

@@ -10,7 +10,11 @@ import torch
 from mmengine.config import Config
 
 REPO = Path(__file__).resolve().parents[2]
-CONFIGS = sorted(p for p in (REPO / 'configs').rglob('*.py') if '_base_' not in p.parts)
+# configs/bevfusion/ inherit mmdetection3d's projects/BEVFusion config (MMDET3D_ROOT) and need
+# that project importable, which CI does not have; their pipeline is BEVFusion's, not this
+# project's. tests/detectors/test_bevfusion_camera.py loads, builds and trains them instead.
+CONFIGS = sorted(p for p in (REPO / 'configs').rglob('*.py')
+                 if '_base_' not in p.parts and 'bevfusion' not in p.parts)
 QUICKSTART = REPO / 'configs' / 'quickstart' / 'gaussianlss_quickstart_cpu.py'
 _BACKBONES: dict[str, object] = {}
 
