@@ -236,8 +236,8 @@ def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscene
     assert model.view_transform.last_aux is not None  # the splatting op ran
 
 
-def test_the_grid_readme_once_showed_is_rejected_with_the_reason(mmdet3d_root_env,
-                                                                tiny_nuscenes_root):
+def test_the_grid_readme_once_showed_is_rejected_with_the_reason(
+        mmdet3d_root_env, tiny_nuscenes_root):
     """+-51.2 m (the old README grid) disagrees with the head's range at construction; +-54 m
     on 128 x 128 fails at the first forward naming both grids, not deep in the head."""
     from mmdet3d.registry import MODELS

@@ -6,6 +6,8 @@ imports (upstream's ``projects/`` on ``PYTHONPATH``, BEVFusion's ops built). Oth
 resolves to a builder that retries that import and raises its error, so the plugin always
 imports and a config naming the type says what is missing.
 """
+import importlib
+
 from mmdet3d.registry import MODELS
 
 from .bev_detector import GaussianLSSBEVDet, boxes_to_original_frame, check_head_grid
@@ -14,8 +16,9 @@ from .query_detector import GaussianLSSBEVFormerDet
 __all__ = ['GaussianLSSBEVDet', 'GaussianLSSBEVFormerDet', 'boxes_to_original_frame',
            'check_head_grid']
 
+_UPSTREAM = 'projects.BEVFusion.bevfusion'
 try:
-    import projects.BEVFusion.bevfusion  # noqa: F401
+    importlib.import_module(_UPSTREAM)
 except ImportError as _err:
     BEVFUSION_IMPORT_ERROR: ImportError | None = _err
 
@@ -25,7 +28,7 @@ except ImportError as _err:
     @MODELS.register_module(name='GaussianLSSBEVFusionCamera')
     def _bevfusion_camera_unavailable(**cfg):
         try:
-            import projects.BEVFusion.bevfusion  # noqa: F401
+            importlib.import_module(_UPSTREAM)
         except ImportError as err:
             raise ImportError(
                 "GaussianLSSBEVFusionCamera subclasses mmdetection3d's projects/BEVFusion "
@@ -33,8 +36,8 @@ except ImportError as _err:
                 "v1.4.0 on PYTHONPATH (its root, so that 'projects.BEVFusion' imports) and "
                 'build its ops (python projects/BEVFusion/setup.py develop, needs CUDA); see '
                 'configs/bevfusion/gaussianlss_bevfusion_camera_nus.py') from err
-        from .bevfusion_camera import GaussianLSSBEVFusionCamera
-        return GaussianLSSBEVFusionCamera(**cfg)
+        from . import bevfusion_camera
+        return bevfusion_camera.GaussianLSSBEVFusionCamera(**cfg)
 else:
     BEVFUSION_IMPORT_ERROR = None
     from .bevfusion_camera import GaussianLSSBEVFusionCamera  # noqa: F401

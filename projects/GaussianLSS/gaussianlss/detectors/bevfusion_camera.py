@@ -29,12 +29,11 @@ from copy import deepcopy
 from typing import Any, Sequence
 
 import numpy as np
-from mmdet3d.registry import MODELS
 from mmdet3d.models import Base3DDetector
+from mmdet3d.registry import MODELS
 from torch import Tensor
 
 from projects.BEVFusion.bevfusion import BEVFusion
-
 from .bev_detector import check_head_grid
 
 __all__ = ['GaussianLSSBEVFusionCamera']
