@@ -78,7 +78,9 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
 
     cfg = load_cfg(DETECTORS[name], root, work_dir, seed=args.seed, epochs=args.epochs,
                    cfg_options=args.cfg_options)
-    cfg.train_cfg.val_interval = args.epochs + 1  # evaluated once, by Runner.test below
+    # evaluated once, by Runner.test below (the train loop would also validate after its
+    # last epoch, whatever val_interval says)
+    cfg.val_cfg = cfg.val_dataloader = cfg.val_evaluator = None
     cfg.dump(str(work_dir / 'config.py'))
     log(f'{name}: training for {args.epochs} epochs '
         f'({DETECTORS[name].relative_to(REPO_ROOT)}) ...')
