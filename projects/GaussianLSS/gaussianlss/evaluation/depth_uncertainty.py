@@ -372,7 +372,8 @@ class PixelPairs:
         mean, var: the predicted depth mean and variance (see ``variance_source``).
         probs (K, D): the categorical distributions.
         opacity (K,): GaussianLSS's opacity, None for LSS.
-        sample (K,): index of the sample in the evaluated order.
+        sample, view, row, col (int64[K]): the sample (index in the evaluated order), camera
+            and feature pixel.
         depth_range, bin_centers: the bins.
         variance_source: where ``var`` comes from.
         num_points, num_points_kept: LiDAR points read / projected into a camera's image.
@@ -388,6 +389,9 @@ class PixelPairs:
     probs: np.ndarray
     opacity: np.ndarray | None
     sample: np.ndarray
+    view: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
     depth_range: tuple[float, float]
     bin_centers: np.ndarray
     variance_source: str
@@ -438,7 +442,8 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
         raise ValueError(f'{type(vt).__name__}.depth_bins are not {len(bins)} equal bins of '
                          f'{depth_range}: the categorical density needs equal widths')
     parts: dict[str, list] = {k: [] for k in ('target', 'spread', 'count', 'mean', 'var',
-                                              'probs', 'opacity', 'sample')}
+                                              'probs', 'opacity', 'sample', 'view', 'row',
+                                              'col')}
     n_pts = n_kept = 0
     index = 0
     var_source = None
@@ -503,6 +508,9 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
             if opac is not None:
                 parts['opacity'].append(opac[i][sel])
             parts['sample'].append(np.full(len(lid.depth), index))
+            parts['view'].append(lid.view)
+            parts['row'].append(lid.row)
+            parts['col'].append(lid.col)
             index += 1
         if progress is not None:
             progress(f'{index} samples')
@@ -514,7 +522,8 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
                          'check the LiDAR files and the calibration')
     return PixelPairs(target=cat['target'], spread=cat['spread'], count=cat['count'],
                       mean=cat['mean'], var=cat['var'], probs=cat['probs'],
-                      opacity=cat['opacity'], sample=cat['sample'], depth_range=depth_range,
+                      opacity=cat['opacity'], sample=cat['sample'], view=cat['view'],
+                      row=cat['row'], col=cat['col'], depth_range=depth_range,
                       bin_centers=bins, variance_source=var_source, num_points=n_pts,
                       num_points_kept=n_kept, num_samples=index,
                       view_transform=type(vt).__name__, feature_size=feature_size,
