@@ -14,9 +14,12 @@ Steps, each printed as it runs:
 3. train ``configs/quickstart/gaussianlss_quickstart_cpu.py`` (or the LSS baseline) on the
    mini_train scenes;
 4. evaluate on the held-out mini_val scenes (``BEVIoUMetric``);
-5. write into ``--work-dir``: ``config.py``, ``checkpoint.pth``, ``results.json`` (metrics,
-   wall times, machine load) and ``quickstart.png`` (camera images, predicted vs ground-truth
-   BEV, GaussianLSS opacity mask).
+5. compare the depth distributions with the LiDAR of the same scenes
+   (``tools/analysis/depth_uncertainty.py``'s metrics: AbsRel, coverage of mean +- 1 sigma,
+   AUSE);
+6. write into ``--work-dir``: ``config.py``, ``checkpoint.pth``, ``results.json`` (metrics,
+   the depth-uncertainty summary, wall times, machine load) and ``quickstart.png`` (camera
+   images, predicted vs ground-truth BEV, GaussianLSS opacity mask, depth calibration).
 """
 from __future__ import annotations
 
@@ -130,9 +133,19 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     return cfg
 
 
-def save_picture(runner, path: Path) -> None:
+def depth_summary(runner) -> dict:
+    """The depth distributions against the test split's LiDAR (AbsRel, coverage at k = 1,
+    AUSE, ...: ``evaluation/depth_uncertainty.py``'s ``summary``)."""
+    from projects.GaussianLSS.gaussianlss.evaluation import depth_uncertainty as du
+
+    return du.summary(du.evaluate_pairs(du.collect_lidar_pairs(runner.model,
+                                                               runner.test_dataloader)))
+
+
+def save_picture(runner, path: Path, calibration: dict | None = None) -> None:
     """One val sample: cameras (low-opacity regions tinted), predicted vs ground-truth vehicle
-    BEV, depth uncertainty and the splatted Gaussians (the drawing of tools/visualize.py)."""
+    BEV, depth uncertainty and the splatted Gaussians (the drawing of tools/visualize.py), and
+    the split's depth calibration curve when given."""
     import cv2
 
     from projects.GaussianLSS.gaussianlss.visualization import (predict_for_visualization,
@@ -140,7 +153,8 @@ def save_picture(runner, path: Path) -> None:
 
     data = next(iter(runner.test_dataloader))
     vis = predict_for_visualization(runner.model, data)
-    cv2.imwrite(str(path), prediction_figure(vis[0], draw_ellipses=True))
+    cv2.imwrite(str(path), prediction_figure(vis[0], draw_ellipses=True,
+                                             calibration=calibration))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -173,10 +187,15 @@ def main(argv: list[str] | None = None) -> dict:
     t = time.perf_counter()
     metrics = {k: float(v) for k, v in runner.test().items()}
     times['test_s'] = time.perf_counter() - t
+    log('depth uncertainty against the LiDAR of the held-out scenes ...')
+    t = time.perf_counter()
+    depth = depth_summary(runner)
+    times['depth_uncertainty_s'] = time.perf_counter() - t
     log('drawing the picture ...')
-    save_picture(runner, work_dir / 'quickstart.png')
+    save_picture(runner, work_dir / 'quickstart.png', depth['calibration_curve'])
     times['total_s'] = time.perf_counter() - t0
-    results = dict(view_transform=args.view_transform, metrics=metrics, times=times,
+    results = dict(view_transform=args.view_transform, metrics=metrics,
+                   depth_uncertainty=depth, times=times,
                    epochs=cfg.train_cfg.max_epochs,
                    batch_size=cfg.train_dataloader.batch_size,
                    lr=cfg.optim_wrapper.optimizer.lr, data_root=str(root),
@@ -185,7 +204,9 @@ def main(argv: list[str] | None = None) -> dict:
     (work_dir / 'results.json').write_text(json.dumps(results, indent=2))
     key = 'vehicle/iou_max'
     log(f'{key} = {metrics.get(key, float("nan")):.4f}, vehicle/iou@0.50 = '
-        f'{metrics.get("vehicle/iou@0.50", float("nan")):.4f}; total '
+        f'{metrics.get("vehicle/iou@0.50", float("nan")):.4f}; depth vs LiDAR: AbsRel '
+        f'{depth["abs_rel"]:.3f}, coverage at 1 sigma {100 * depth["coverage_k1"]:.1f} % '
+        f'(Gaussian 68.3 %), AUSE {depth["ause"]:.3f}; total '
         f'{times["total_s"] / 60:.1f} min; outputs in {work_dir}')
     return results
 

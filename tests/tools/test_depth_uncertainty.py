@@ -195,3 +195,28 @@ def test_cli_lss(tiny_lss_cfg, tmp_path):
     with pytest.raises(ValueError, match='opacity'):
         du_cli.main([str(tiny_lss_cfg), 'none', '--out-dir', str(tmp_path),
                      '--opacity-weighted'])
+
+
+def test_quickstart_depth_summary_and_picture(glss, tmp_path):
+    """tools/quickstart.py's summary (the numbers it prints and stores) and its picture with
+    the calibration panel, on a runner-like object (model + test dataloader)."""
+    import types
+
+    import cv2
+
+    from tools import quickstart
+
+    runner = types.SimpleNamespace(model=glss['model'], test_dataloader=glss['loader'])
+    depth = quickstart.depth_summary(runner)
+    full = du.evaluate_pairs(glss['pairs'])['metrics']['all']
+    assert depth['abs_rel'] == pytest.approx(full['abs_rel'])
+    assert depth['coverage_k1'] == pytest.approx(full['coverage'][1.0])
+    assert depth['ause'] == pytest.approx(full['ause'])
+    json.dumps(depth)  # goes into results.json
+    quickstart.save_picture(runner, tmp_path / 'plain.png')
+    quickstart.save_picture(runner, tmp_path / 'q.png', depth['calibration_curve'])
+    plain, pic = cv2.imread(str(tmp_path / 'plain.png')), cv2.imread(str(tmp_path / 'q.png'))
+    assert pic.shape == plain.shape  # the panel ends row 2, which is narrower than row 1
+    rows = np.nonzero((pic != plain).any(axis=(1, 2)))[0]
+    # only the calibration panel differs: it sits in row 2, the lower half
+    assert len(rows) > 100 and rows.min() > pic.shape[0] // 2

@@ -563,8 +563,10 @@ def evaluate_pairs(pairs: PixelPairs, opacity_weighted: bool = False,
 
 
 def summary(result: dict) -> dict:
-    """The three headline numbers of :func:`evaluate_pairs`' result (all pixels): AbsRel,
-    coverage at k = 1 (a Gaussian: 0.683) and AUSE."""
+    """The headline numbers of :func:`evaluate_pairs`' result over all pixels: AbsRel,
+    coverage at k = 1 (a Gaussian: 0.683) and AUSE, with RMSE, the Gaussian NLL, the pixel
+    count and the calibration curve."""
     m = result['metrics']['all']
     return dict(abs_rel=m['abs_rel'], coverage_k1=m['coverage'].get(1.0), ause=m['ause'],
-                n_pixels=m['n_pixels'])
+                rmse=m['rmse'], nll_gaussian=m['nll_gaussian'], n_pixels=m['n_pixels'],
+                calibration_curve=m['calibration_curve'])

@@ -20,6 +20,7 @@ __all__ = [
     'denormalize_images', 'tile_images', 'tint_low_opacity', 'bev_panel', 'heat_panel',
     'gaussian_ellipse_panel', 'draw_bev_boxes', 'draw_projected_boxes', 'titled',
     'hstack_panels', 'vstack_panels', 'box_edges', 'GROUP_COLORS', 'group_color',
+    'calibration_panel',
 ]
 
 # BGR colours of BEV target groups and map layers (others get a hash colour)
@@ -316,3 +317,45 @@ def vstack_panels(panels: Sequence[np.ndarray], gap: int = 4) -> np.ndarray:
         pad[:p.shape[0], :p.shape[1]] = p
         rows.append(pad)
     return np.concatenate(rows, 0)
+
+
+def calibration_panel(expected: Sequence[float], observed: Sequence[float],
+                      size: int = 200) -> np.ndarray:
+    """A calibration curve as a small square plot: observed against expected coverage, both
+    in [0, 1] (``evaluation/depth_uncertainty.py``'s ``calibration_curve``).
+
+    Grey diagonal: a calibrated Gaussian; the orange curve below it means over-confident
+    (too few LiDAR depths inside mean +- k sigma), above it under-confident. Grid lines at
+    quarters.
+
+    Returns:
+        (size, size, 3) uint8 BGR.
+    """
+    if len(expected) != len(observed) or len(expected) < 2:
+        raise ValueError(f'calibration_panel needs two equally long curves of >= 2 points, got '
+                         f'{len(expected)} and {len(observed)}')
+    img = np.zeros((size, size, 3), np.uint8)
+    left, bottom, pad = 26, 22, 8  # room for the tick labels
+    span = size - left - pad
+
+    def pt(x: float, y: float) -> tuple[int, int]:
+        x, y = min(max(float(x), 0.0), 1.0), min(max(float(y), 0.0), 1.0)
+        return int(round(left + x * span)), int(round(size - bottom - y * (size - bottom - pad)))
+
+    for g in (0.25, 0.5, 0.75):
+        cv2.line(img, pt(g, 0), pt(g, 1), (45, 45, 45), 1)
+        cv2.line(img, pt(0, g), pt(1, g), (45, 45, 45), 1)
+    cv2.rectangle(img, pt(0, 1), pt(1, 0), (110, 110, 110), 1)
+    cv2.line(img, pt(0, 0), pt(1, 1), (170, 170, 170), 1, cv2.LINE_AA)
+    curve = np.array([pt(x, y) for x, y in zip(expected, observed)], np.int32)
+    cv2.polylines(img, [curve], False, (0, 140, 255), 2, cv2.LINE_AA)
+    font, scale, col = cv2.FONT_HERSHEY_SIMPLEX, 0.33, (200, 200, 200)
+    for v in (0, 1):
+        cv2.putText(img, str(v), (pt(v, 0)[0] - 3, size - bottom + 12), font, scale, col, 1,
+                    cv2.LINE_AA)
+        cv2.putText(img, str(v), (left - 10, pt(0, v)[1] + 4), font, scale, col, 1, cv2.LINE_AA)
+    cv2.putText(img, 'expected (Gaussian)', (left + 8, size - 3), font, scale, col, 1,
+                cv2.LINE_AA)
+    cv2.putText(img, 'observed', (left + 4, pad + 10), font, scale, (0, 140, 255), 1,
+                cv2.LINE_AA)
+    return img

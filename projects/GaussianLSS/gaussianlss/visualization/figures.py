@@ -15,8 +15,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..structures import CameraInputs
-from .drawing import (bev_panel, denormalize_images, draw_bev_boxes, draw_projected_boxes,
-                      gaussian_ellipse_panel, group_color, heat_panel, hstack_panels,
+from .drawing import (bev_panel, calibration_panel, denormalize_images, draw_bev_boxes,
+                      draw_projected_boxes, gaussian_ellipse_panel, group_color, heat_panel, hstack_panels,
                       tile_images, tint_low_opacity, titled, vstack_panels)
 
 __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure',
@@ -144,7 +144,8 @@ def _bev_gaussians(vt: Any, cameras: CameraInputs, aux: Any) -> dict:
 
 def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
                       draw_ellipses: bool = False, max_ellipses: int = 400,
-                      tint_threshold: float | None = None) -> np.ndarray:
+                      tint_threshold: float | None = None,
+                      calibration: dict | None = None) -> np.ndarray:
     """One picture of a prediction (the paper's qualitative figure layout).
 
     Row 1: the cameras (front row FL F FR, back row BL B BR), low-opacity regions tinted
@@ -152,7 +153,8 @@ def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
     truth. Row 2: the depth standard deviation per feature pixel (same tiling as the cameras,
     inferno colours; brightest = the standard deviation of a uniform distribution over the
     depth range) and, with ``draw_ellipses``, the most opaque splatted Gaussians centred on
-    the grid as 1-sigma ellipses over the prediction (title: drawn / all retained).
+    the grid as 1-sigma ellipses over the prediction (title: drawn / all retained) and, with
+    ``calibration``, the depth calibration curve against LiDAR.
 
     Args:
         vis: one element of :func:`predict_for_visualization`.
@@ -162,6 +164,9 @@ def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
         max_ellipses: most ellipses drawn (the most opaque).
         tint_threshold: opacity below which image regions are tinted (None: the view
             transformer's ``opacity_threshold``; nothing is tinted without an opacity).
+        calibration: a ``calibration_curve`` of ``evaluation/depth_uncertainty.py`` (keys
+            ``expected``, ``observed``), drawn at the end of row 2 (a split's statistic, not
+            this sample's).
 
     Returns:
         (H, W, 3) uint8 BGR picture.
@@ -209,6 +214,9 @@ def prediction_figure(vis: dict, cam_cols: int = 3, bev_size: int | None = None,
         m = g['means']
         on_grid = int(((m[:, 0] >= 0) & (m[:, 0] < gw) & (m[:, 1] >= 0) & (m[:, 1] < gh)).sum())
         row2.append(titled(panel, f'{min(on_grid, max_ellipses)}/{len(m)} Gaussians'))
+    if calibration is not None:
+        row2.append(titled(calibration_panel(calibration['expected'], calibration['observed'],
+                                             size), 'depth calibration vs LiDAR'))
     if row2:
         rows.append(hstack_panels(row2))
     return vstack_panels(rows)
