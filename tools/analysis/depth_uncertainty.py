@@ -5,7 +5,7 @@ Usage::
 
     python tools/analysis/depth_uncertainty.py CONFIG CHECKPOINT [--data-root DIR]
         [--out-dir DIR] [--max-samples N] [--opacity-weighted] [--distance-bins 0 20 40 60]
-        [--batch-size B] [--cfg-options ...]
+        [--batch-size B] [--seed S] [--cfg-options ...]
 
 ``CHECKPOINT`` ``none`` evaluates the randomly initialised model. Per test sample the LiDAR
 points are projected into every camera's feature grid; per feature pixel holding points their
@@ -49,6 +49,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help='edges of the camera-depth bins, metres (default 0 20 40 60)')
     p.add_argument('--batch-size', type=int, default=None, help="the test loader's batch")
     p.add_argument('--device', default='cpu')
+    p.add_argument('--seed', type=int, default=0,
+                   help="torch seed before building the model (what checkpoint 'none' gets)")
     p.add_argument('--cfg-options', nargs='+', action=DictAction, help='config overrides')
     args = p.parse_args(argv)
     if args.max_samples is not None and args.max_samples < 1:
@@ -75,7 +77,9 @@ def result_table(result: dict) -> str:
     rows = [['Gaussian', '', '', '', '', '', ''] +
             [_pct(result['gaussian_coverage'][str(k)]) for k in ks] + ['0', '']]
     for label, m in result['metrics'].items():
-        rows.append([label, m['n_pixels'], _num(m['abs_rel']), _num(m['rmse']),
+        pixels = m['n_pixels'] if not result['opacity_weighted'] or not m['n_pixels'] else \
+            f"{m['n_pixels']} (weight {m['weight_sum']:.4g})"
+        rows.append([label, pixels, _num(m['abs_rel']), _num(m['rmse']),
                      _num(m['nll_categorical']), _num(m['nll_gaussian']), _num(m['sigma_rms'])]
                     + [_pct(m['coverage'][float(k)]) for k in ks]
                     + [_num(m['ause']), _num(m['ause_random'])])
@@ -135,6 +139,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     t0 = time.perf_counter()
     cfg = tool_utils.load_config(args.config, args.cfg_options, args.data_root)
+    torch.manual_seed(args.seed)
     model = tool_utils.build_model(cfg, args.checkpoint, args.device)
     vt = getattr(model, 'view_transform', None)
     if args.opacity_weighted and vt is not None and not hasattr(vt, 'opacity_threshold'):

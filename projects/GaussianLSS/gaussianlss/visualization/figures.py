@@ -16,8 +16,8 @@ import numpy as np
 
 from ..structures import CameraInputs
 from .drawing import (bev_panel, calibration_panel, denormalize_images, draw_bev_boxes,
-                      draw_projected_boxes, gaussian_ellipse_panel, group_color, heat_panel, hstack_panels,
-                      tile_images, tint_low_opacity, titled, vstack_panels)
+                      draw_projected_boxes, gaussian_ellipse_panel, group_color, heat_panel,
+                      hstack_panels, tile_images, tint_low_opacity, titled, vstack_panels)
 
 __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure',
            'unwrap_model']
