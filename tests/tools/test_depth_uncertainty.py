@@ -181,7 +181,8 @@ def test_cli_glss_opacity_weighted(tiny_cfg, random_checkpoint, tmp_path, capsys
     saved = json.loads((out / 'depth_uncertainty.json').read_text())
     assert saved['opacity_weighted'] and saved['view_transform'] == 'GaussianLSSTransform'
     assert saved['metrics']['all']['n_pixels'] == res['metrics']['all']['n_pixels'] > 0
-    assert set(saved['metrics']) == {'all', '0-20 m', '20-40 m', '40-60 m'}
+    # default bins: the quickstart's depth range (1, 35) m in three
+    assert set(saved['metrics']) == {'all', '1-12.3 m', '12.3-23.7 m', '23.7-35 m'}
     assert set(saved['metrics']['all']['coverage']) == {'0.5', '1.0', '2.0', '3.0'}
     assert saved['metrics']['all']['weight_sum'] < saved['metrics']['all']['n_pixels']
 

@@ -4,7 +4,7 @@ or LSS model compared with the LiDAR depths of the test split.
 Usage::
 
     python tools/analysis/depth_uncertainty.py CONFIG CHECKPOINT [--data-root DIR]
-        [--out-dir DIR] [--max-samples N] [--opacity-weighted] [--distance-bins 0 20 40 60]
+        [--out-dir DIR] [--max-samples N] [--opacity-weighted] [--distance-bins E0 E1 ...]
         [--batch-size B] [--seed S] [--cfg-options ...]
 
 ``CHECKPOINT`` ``none`` evaluates the randomly initialised model. Per test sample the LiDAR
@@ -45,8 +45,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help='evaluate only the first N test samples')
     p.add_argument('--opacity-weighted', action='store_true',
                    help='weight every pixel by its opacity (GaussianLSS only)')
-    p.add_argument('--distance-bins', type=float, nargs='+', default=[0.0, 20.0, 40.0, 60.0],
-                   help='edges of the camera-depth bins, metres (default 0 20 40 60)')
+    p.add_argument('--distance-bins', type=float, nargs='+', default=None,
+                   help='edges of the camera-depth bins, metres (default: the model\'s depth '
+                        'range in three equal bins)')
     p.add_argument('--batch-size', type=int, default=None, help="the test loader's batch")
     p.add_argument('--device', default='cpu')
     p.add_argument('--seed', type=int, default=0,
@@ -56,7 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.max_samples is not None and args.max_samples < 1:
         p.error('--max-samples must be >= 1')
     edges = args.distance_bins
-    if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:])) or edges[0] < 0:
+    if edges is not None and (len(edges) < 2 or edges[0] < 0
+                              or any(b <= a for a, b in zip(edges, edges[1:]))):
         p.error(f'--distance-bins must be >= 2 increasing edges >= 0, got {edges}')
     return args
 
@@ -150,7 +152,11 @@ def main(argv: list[str] | None = None) -> dict:
     t_build = time.perf_counter() - t0
     pairs = du.collect_lidar_pairs(model, loader, args.max_samples)
     torch_s = time.perf_counter() - t0 - t_build
-    result = du.evaluate_pairs(pairs, args.opacity_weighted, args.distance_bins)
+    edges = args.distance_bins
+    if edges is None:  # bins past the depth range would stay empty: scored pixels lie inside
+        lo, hi = (float(v) for v in pairs.depth_range)
+        edges = [round(lo + (hi - lo) * i / 3, 1) for i in range(4)]
+    result = du.evaluate_pairs(pairs, args.opacity_weighted, edges)
     result.update(config=str(args.config), checkpoint=str(args.checkpoint),
                   times=dict(build_s=t_build, predict_and_project_s=torch_s,
                              total_s=time.perf_counter() - t0))
