@@ -110,12 +110,11 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         cfg[split].dataset.data_root = data_root
     for split in ('val_evaluator', 'test_evaluator'):
-        # the detection metric reads the devkit tables and writes its json under these
+        # the detection metric reads the devkit tables (its json follows cfg.work_dir through
+        # the config's GaussianLSSResultsDirHook)
         if 'ann_file' in cfg[split]:
             cfg[split].data_root = data_root
             cfg[split].ann_file = data_root + Path(cfg[split].ann_file).name
-        if 'jsonfile_prefix' in cfg[split]:
-            cfg[split].jsonfile_prefix = str(work_dir / 'results')
     cfg.work_dir = str(work_dir)
     cfg.randomness = dict(seed=seed)
     if epochs is not None:

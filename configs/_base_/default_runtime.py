@@ -11,7 +11,10 @@ default_hooks = dict(
     param_scheduler=dict(type='ParamSchedulerHook'),
     checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
     sampler_seed=dict(type='DistSamplerSeedHook'),
-    visualization=dict(type='Det3DVisualizationHook'))
+    visualization=dict(type='Det3DVisualizationHook'),
+    # NuScenesMetric's jsonfile_prefix, when unset, becomes <work_dir>/results (the plugin's
+    # hook): the submission follows --work-dir under any runner, mmdet3d's and mim's included
+    results_dir=dict(type='GaussianLSSResultsDirHook'))
 
 env_cfg = dict(
     cudnn_benchmark=False,

@@ -6,6 +6,5 @@ _base_ = './gaussianlss_r50_256x704_bevdet_nus.py'
 train_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_train.pkl'))
 val_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_val.pkl'))
 test_dataloader = val_dataloader
-val_evaluator = dict(ann_file=_base_.data_root + 'nuscenes-mini_infos_val.pkl',
-                     jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
+val_evaluator = dict(ann_file=_base_.data_root + 'nuscenes-mini_infos_val.pkl')
 test_evaluator = val_evaluator

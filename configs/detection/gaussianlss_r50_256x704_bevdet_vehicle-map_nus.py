@@ -37,7 +37,7 @@ model = dict(
         loss_map=dict(type='GaussianLSSFocalLoss', loss_weight=1.0)))
 
 val_evaluator = [
-    dict(_base_.val_evaluator, jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results'),
+    _base_.val_evaluator,
     dict(type='BEVIoUMetric', classes=['vehicle', *map_layers], min_visibility=0),
 ]
 test_evaluator = val_evaluator

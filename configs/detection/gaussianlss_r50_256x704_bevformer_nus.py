@@ -8,7 +8,5 @@ _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevformer_r50.py',
     '../_base_/schedules/adamw_cosine_24e_det.py', '../_base_/default_runtime.py'
 ]
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator
 default_hooks = dict(checkpoint=dict(
     save_best='NuScenes metric/pred_instances_3d_NuScenes/NDS', rule='greater'))

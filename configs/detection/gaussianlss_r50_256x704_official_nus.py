@@ -114,8 +114,6 @@ val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 auto_scale_lr = dict(enable=False, base_batch_size=8)
 
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator
 # theirs: a checkpoint and an evaluation every epoch, the last one kept
 default_hooks = dict(checkpoint=dict(
     interval=1, max_keep_ckpts=1,

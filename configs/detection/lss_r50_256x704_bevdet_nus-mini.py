@@ -2,5 +2,3 @@
 # gaussianlss_r50_256x704_bevdet_nus-mini.py.
 _base_ = './gaussianlss_r50_256x704_bevdet_nus-mini.py'
 model = dict(view_transform=dict(type='LSSBaselineTransform', bev_scales=(128, )))
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator

@@ -3,5 +3,3 @@
 # multi-scale fusion, as LSS/BEVDet).
 _base_ = './gaussianlss_r50_256x704_bevdet_nus.py'
 model = dict(view_transform=dict(type='LSSBaselineTransform', bev_scales=(128, )))
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator

@@ -6,5 +6,3 @@
 # and keeps the three fused grids).
 _base_ = './gaussianlss_r50_256x704_bevformer_nus.py'
 model = dict(view_transform=dict(type='LSSBaselineTransform', bev_scales=(128, )))
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator

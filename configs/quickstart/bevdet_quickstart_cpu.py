@@ -27,8 +27,7 @@ train_dataloader = dict(batch_size=2, num_workers=1,
 val_dataloader = dict(batch_size=4, num_workers=1,
                       dataset=dict(data_root=data_root, pipeline=test_pipeline))
 test_dataloader = val_dataloader
-val_evaluator = dict(data_root=data_root, ann_file=data_root + 'nuscenes_infos_val.pkl',
-                     jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
+val_evaluator = dict(data_root=data_root, ann_file=data_root + 'nuscenes_infos_val.pkl')
 test_evaluator = val_evaluator
 
 model = dict(

@@ -17,5 +17,3 @@ model = dict(
     # prior most scores are still under 0.05, and the devkit's evaluation fails on a
     # submission without any box (nuscenes.eval.common.loaders: 'Invalid box type: None')
     test_cfg=dict(_delete_=True, max_num=300, score_threshold=0.0))
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator

@@ -27,5 +27,3 @@ model = dict(
     # top 300 without the 0.05 threshold, as bevformer_quickstart_cpu.py: after a short run
     # most scores are under 0.05 and the devkit fails on a submission without any box
     test_cfg=dict(_delete_=True, max_num=300, score_threshold=0.0))
-val_evaluator = dict(jsonfile_prefix='work_dirs/{{fileBasenameNoExtension}}/results')
-test_evaluator = val_evaluator

@@ -490,8 +490,7 @@ def test_map_variants_are_the_base_pipelines_plus_their_map_stages():
     base_test = [s['type'] for s in b['test_dataloader']['dataset']['pipeline']]
     assert test == base_test[:1] + ['LoadGaussianLSSAnnotations3D'] + base_test[1:3] + seg + \
         base_test[3:]
-    assert a['val_evaluator'][0] == dict(b['val_evaluator'],
-                                         jsonfile_prefix=a['val_evaluator'][0]['jsonfile_prefix'])
+    assert a['val_evaluator'][0] == b['val_evaluator']
 
 
 def test_bevformer_quickstart_head_is_the_query_head_shrunk():

@@ -254,7 +254,8 @@ def test_detection_configs(path):
         else [cfg.test_evaluator]
     nus = [e for e in evaluators if e['type'] == 'NuScenesMetric']
     assert len(nus) == 1
-    assert nus[0]['jsonfile_prefix'] == f'work_dirs/{Path(path).stem}/results'
+    # unset: GaussianLSSResultsDirHook puts the submission in the run's work dir
+    assert nus[0]['jsonfile_prefix'] is None
     assert nus[0]['ann_file'] == cfg.test_dataloader.dataset.data_root + \
         cfg.test_dataloader.dataset.ann_file
     other = ('LSSBaselineTransform' if type(model.view_transform).__name__ ==

@@ -200,7 +200,7 @@ def test_query_detection_configs(path):
         'pedestrian', 'traffic_cone', 'barrier']
     ev = cfg.test_evaluator
     assert ev['type'] == 'NuScenesMetric'
-    assert ev['jsonfile_prefix'] == f'work_dirs/{Path(path).stem}/results'
+    assert ev['jsonfile_prefix'] is None  # GaussianLSSResultsDirHook fills it
     assert ev['ann_file'] == cfg.test_dataloader.dataset.data_root + \
         cfg.test_dataloader.dataset.ann_file
     if 'quickstart' not in path:

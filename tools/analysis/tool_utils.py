@@ -19,7 +19,7 @@ def load_config(path: str | Path, cfg_options: dict | None = None, data_root: st
     Args:
         path: config file.
         cfg_options: ``--cfg-options`` overrides (key -> value).
-        data_root: if given, replaces ``data_root`` of the train/val/test datasets.
+        data_root: if given, the dataset root (see :func:`set_data_root`).
     """
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
@@ -30,11 +30,7 @@ def load_config(path: str | Path, cfg_options: dict | None = None, data_root: st
     if cfg_options:
         cfg.merge_from_dict(cfg_options)
     if data_root is not None:
-        root = str(data_root).rstrip('/') + '/'
-        cfg.data_root = root
-        for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
-            if split in cfg:
-                cfg[split].dataset.data_root = root
+        set_data_root(cfg, data_root)
     init_default_scope(cfg.get('default_scope', 'mmdet3d'))
     return cfg
 
@@ -165,38 +161,89 @@ def setup_cpu_distributed(cfg) -> bool:
     return True
 
 
-def follow_work_dir(cfg, config_path: str, work_dir: str) -> list[str]:
-    """Move evaluator outputs that point into the config's default work dir to ``work_dir``.
+_DATALOADERS = ('train_dataloader', 'val_dataloader', 'test_dataloader')
+_EVALUATORS = ('val_evaluator', 'test_evaluator')
 
-    The detection configs write ``results_nusc.json`` under
-    ``jsonfile_prefix='work_dirs/<config name>/results'`` (the default work dir). With
-    ``--work-dir DIR`` the submission belongs in ``DIR/results``; a prefix the user set
-    elsewhere (config or ``--cfg-options``) is left alone.
+
+def _as_root(path: str) -> str:
+    return osp.normpath(str(path)) + '/'
+
+
+def _datasets(node):
+    """The dataset dicts of a dataloader's ``dataset``, wrappers (``dataset``/``datasets``)
+    included."""
+    if isinstance(node, dict):
+        yield node
+        yield from _datasets(node.get('dataset'))
+        for child in node.get('datasets', None) or []:
+            yield from _datasets(child)
+
+
+def set_data_root(cfg, data_root: str) -> list[str]:
+    """Point the config at another dataset root (``--data-root``).
+
+    The old roots are the config's ``data_root`` variable and the ``data_root`` of every
+    dataset of the train/val/test dataloaders (wrappers included). Every ``data_root`` or
+    ``ann_file`` string of the dataloaders and evaluators that is an old root or lies inside
+    one moves to the same place under the new root: the datasets' roots, the evaluators'
+    ``data_root``/``ann_file`` of ``NuScenesMetric`` and the map stages' ``data_root`` in the
+    pipelines (full paths, not relative to the dataset). Paths elsewhere, and the datasets'
+    relative ``ann_file``, stay.
 
     Returns:
-        the evaluator keys that were changed (``val_evaluator``/``test_evaluator``).
+        the dotted keys that changed.
     """
-    default = osp.join('work_dirs', osp.splitext(osp.basename(config_path))[0])
+    if not str(data_root).strip():
+        raise ValueError('--data-root must not be empty')
+    new = _as_root(data_root)
+    old = set()
+    if cfg.get('data_root'):
+        old.add(_as_root(cfg.data_root))
+    for key in _DATALOADERS:
+        for ds in _datasets((cfg.get(key) or {}).get('dataset')):
+            if ds.get('data_root'):
+                old.add(_as_root(ds['data_root']))
+    old.discard(new)
     changed = []
-    for key in ('val_evaluator', 'test_evaluator'):
-        evaluators = cfg.get(key)
-        if evaluators is None:
-            continue
-        for ev in evaluators if isinstance(evaluators, (list, tuple)) else [evaluators]:
-            prefix = ev.get('jsonfile_prefix') if hasattr(ev, 'get') else None
-            if prefix and osp.normpath(prefix).startswith(default):
-                ev['jsonfile_prefix'] = osp.join(work_dir,
-                                                 osp.relpath(osp.normpath(prefix), default))
-                changed.append(key)
+
+    if not old:
+        raise ValueError('--data-root: the config names no data_root to replace (neither a '
+                         '`data_root` variable nor a dataset with one)')
+
+    def reroot(value: str) -> str | None:
+        path = osp.normpath(value)
+        for root in sorted(old, key=len, reverse=True):  # the innermost root first
+            if path == root[:-1]:
+                return new
+            if path.startswith(root):
+                return new + path[len(root):]
+        return None
+
+    def walk(node, where: str) -> None:
+        items = node.items() if isinstance(node, dict) else enumerate(node) \
+            if isinstance(node, (list, tuple)) else ()
+        for k, v in items:
+            if k in ('data_root', 'ann_file') and isinstance(v, str):
+                moved = reroot(v)
+                if moved is not None and moved != v:
+                    node[k] = moved
+                    changed.append(f'{where}.{k}')
+            elif isinstance(v, (dict, list)):
+                walk(v, f'{where}.{k}')
+
+    cfg.data_root = new
+    for key in _DATALOADERS + _EVALUATORS:
+        if cfg.get(key) is not None:
+            walk(cfg[key], key)
     return changed
 
 
 def runner_config(config_path: str, launcher: str, cfg_options: dict | None,
-                  work_dir: str | None):
+                  work_dir: str | None, data_root: str | None = None):
     """The config of ``tools/train.py`` / ``tools/test.py``: the file, ``--launcher``,
-    ``--cfg-options`` merged, then the work dir (``--work-dir``, which also moves the
-    evaluators' result prefixes, see :func:`follow_work_dir`; else the config's; else
-    ``./work_dirs/<config name>``)."""
+    ``--cfg-options`` merged, ``--data-root`` (:func:`set_data_root`), then the work dir
+    (``--work-dir``, else the config's, else ``./work_dirs/<config name>``). The detection
+    submission follows the work dir through the config's ``GaussianLSSResultsDirHook``."""
     from mmengine.config import Config
 
     if not osp.isfile(config_path):
@@ -205,9 +252,10 @@ def runner_config(config_path: str, launcher: str, cfg_options: dict | None,
     cfg.launcher = launcher
     if cfg_options is not None:
         cfg.merge_from_dict(cfg_options)
+    if data_root is not None:
+        set_data_root(cfg, data_root)
     if work_dir is not None:
         cfg.work_dir = work_dir
-        follow_work_dir(cfg, config_path, work_dir)
     elif cfg.get('work_dir', None) is None:
         cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(config_path))[0])
     return cfg

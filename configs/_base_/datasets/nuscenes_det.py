@@ -42,10 +42,10 @@ val_dataloader = dict(dataset=dict(pipeline=test_pipeline, metainfo=metainfo,
                                    with_ann_in_test=False))
 test_dataloader = val_dataloader
 
-# Every leaf config sets jsonfile_prefix to its default work dir,
-# 'work_dirs/{{fileBasenameNoExtension}}/results', so results_nusc.json lands at
-# <work_dir>/results/pred_instances_3d/results_nusc.json; with --work-dir DIR also pass
-# --cfg-options val_evaluator.jsonfile_prefix=DIR/results test_evaluator.jsonfile_prefix=...
+# jsonfile_prefix stays None here: the default runtime's GaussianLSSResultsDirHook sets it to
+# <work_dir>/results when the loop starts, so results_nusc.json lands at
+# <work_dir>/results/pred_instances_3d/results_nusc.json under any runner (ours, mmdet3d's
+# tools/test.py, mim). A prefix set explicitly (config, --cfg-options) is kept.
 val_evaluator = dict(
     type='NuScenesMetric', data_root=_base_.data_root,
     ann_file=_base_.data_root + 'nuscenes_infos_val.pkl', metric='bbox', jsonfile_prefix=None,
