@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/train.py CONFIG [--work-dir DIR] [--resume [CKPT]] [--amp]
+    python tools/train.py CONFIG [--work-dir DIR] [--data-root DIR] [--resume [CKPT]] [--amp]
         [--auto-scale-lr] [--sync-bn torch|mmcv] [--cfg-options key=value ...]
         [--launcher pytorch]
 
@@ -12,7 +12,8 @@ the view transformer). Multi-GPU:
 ``bash tools/dist_train.sh CONFIG GPUS`` (torchrun; on a machine without CUDA the ranks run
 on CPU with gloo). It runs from any working directory: the configs'
 ``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``ops`` import from this
-checkout (see tools/__init__.py).
+checkout (see tools/__init__.py). ``--amp`` needs a CUDA device (mmengine's
+``AmpOptimWrapper``); without one train.py stops before building the Runner.
 """
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description='Train a GaussianLSS BEV model')
     parser.add_argument('config', help='train config file path')
     parser.add_argument('--work-dir', help='folder for logs and checkpoints')
+    parser.add_argument('--data-root', help='dataset root replacing the config\'s (datasets, '
+                        'and the evaluators\' files inside it)')
     parser.add_argument('--amp', action='store_true',
                         help='automatic mixed precision (AmpOptimWrapper, dynamic loss scale)')
     parser.add_argument('--sync_bn', '--sync-bn', choices=['none', 'torch', 'mmcv'],
@@ -57,11 +60,42 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def amp_device_available() -> bool:
+    """Whether mmengine's ``AmpOptimWrapper`` can be built here (the devices it accepts)."""
+    from mmengine.device import (is_cuda_available, is_mlu_available, is_musa_available,
+                                 is_npu_available)
+
+    return (is_cuda_available() or is_npu_available() or is_mlu_available() or
+            is_musa_available())
+
+
+def check_amp_device(cfg, from_flag: bool) -> None:
+    """Stop mixed precision on a machine without CUDA with a message saying what to do.
+
+    mmengine's ``AmpOptimWrapper`` asserts a device when the Runner builds it, after the
+    model and dataloaders, with a message that names neither ``--amp`` nor the config.
+    """
+    if amp_device_available():
+        return
+    if from_flag:
+        raise ValueError('--amp: AmpOptimWrapper (mixed precision) needs a CUDA device and '
+                         'this machine has none; drop --amp, or train a _cpu config (e.g. '
+                         'configs/quickstart/*_cpu.py) in full precision')
+    if cfg.optim_wrapper.get('type', 'OptimWrapper') == 'AmpOptimWrapper':
+        raise ValueError('the config trains with optim_wrapper.type=AmpOptimWrapper (mixed '
+                         'precision), which needs a CUDA device, and this machine has none; '
+                         'train its _cpu variant (e.g. configs/detection/'
+                         'gaussianlss_r50_256x704_official_nus-mini_cpu.py) or a '
+                         'configs/quickstart/*_cpu.py config')
+
+
 def build_cfg(args: argparse.Namespace):
     """The config with the command-line overrides applied."""
     from mmengine.logging import print_log
 
-    cfg = tool_utils.runner_config(args.config, args.launcher, args.cfg_options, args.work_dir)
+    cfg = tool_utils.runner_config(args.config, args.launcher, args.cfg_options, args.work_dir,
+                                   args.data_root)
+    check_amp_device(cfg, from_flag=args.amp)
     if args.amp:
         if cfg.optim_wrapper.get('type', 'OptimWrapper') == 'AmpOptimWrapper':
             print_log('AMP training is already enabled in the config.', logger='current',
@@ -106,4 +140,8 @@ def main(argv: list[str] | None = None):
 
 
 if __name__ == '__main__':
-    main()
+    try:
+        main()
+    except (FileNotFoundError, ValueError) as err:
+        print(f'train.py: error: {err}', file=sys.stderr)
+        sys.exit(2)
