@@ -89,6 +89,7 @@ def test_dist_train_sh_rejects_bad_nproc():
     assert proc.returncode == 2 and 'usage' in proc.stderr
 
 
-@pytest.mark.parametrize('script', ['dist_train.sh', 'dist_test.sh', 'torchrun_common.sh'])
+@pytest.mark.parametrize('script', ['dist_train.sh', 'dist_test.sh', 'torchrun_common.sh',
+                                    'slurm_train.sh', 'slurm_test.sh'])
 def test_scripts_are_valid_bash(script):
     assert subprocess.run(['bash', '-n', str(REPO / 'tools' / script)]).returncode == 0
