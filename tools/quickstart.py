@@ -14,16 +14,16 @@ Steps, each printed as it runs:
 3. train ``configs/quickstart/gaussianlss_quickstart_cpu.py`` (or the LSS baseline) on the
    mini_train scenes;
 4. evaluate on the held-out mini_val scenes (``BEVIoUMetric``);
-5. write into ``--work-dir``: ``config.py``, ``checkpoint.pth``, ``results.json`` (metrics,
-   wall times, machine load) and ``quickstart.png`` (camera images, predicted vs ground-truth
-   BEV, GaussianLSS opacity mask).
+5. write into ``--work-dir``: ``config.py``, ``results.json`` (metrics, wall times, machine
+   load, and ``checkpoint``: the path of the last epoch's ``epoch_N.pth``, which mmengine's
+   ``last_checkpoint`` file also names) and ``quickstart.png`` (camera images, predicted vs
+   ground-truth BEV, GaussianLSS opacity mask).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -167,7 +167,6 @@ def main(argv: list[str] | None = None) -> dict:
     ckpts = sorted(work_dir.glob('epoch_*.pth'), key=lambda p: p.stat().st_mtime)
     if not ckpts:
         raise FileNotFoundError(f'no checkpoint was written to {work_dir}')
-    shutil.copyfile(ckpts[-1], work_dir / 'checkpoint.pth')
     log('evaluating on the held-out scenes (mini_val) ...')
     t = time.perf_counter()
     metrics = {k: float(v) for k, v in runner.test().items()}
@@ -176,6 +175,7 @@ def main(argv: list[str] | None = None) -> dict:
     save_picture(runner, work_dir / 'quickstart.png')
     times['total_s'] = time.perf_counter() - t0
     results = dict(view_transform=args.view_transform, metrics=metrics, times=times,
+                   checkpoint=str(ckpts[-1]),
                    epochs=cfg.train_cfg.max_epochs,
                    batch_size=cfg.train_dataloader.batch_size,
                    lr=cfg.optim_wrapper.optimizer.lr, data_root=str(root),
@@ -185,7 +185,8 @@ def main(argv: list[str] | None = None) -> dict:
     key = 'vehicle/iou_max'
     log(f'{key} = {metrics.get(key, float("nan")):.4f}, vehicle/iou@0.50 = '
         f'{metrics.get("vehicle/iou@0.50", float("nan")):.4f}; total '
-        f'{times["total_s"] / 60:.1f} min; outputs in {work_dir}')
+        f'{times["total_s"] / 60:.1f} min; outputs in {work_dir} (checkpoint '
+        f'{ckpts[-1].name})')
     return results
 
 
