@@ -108,7 +108,6 @@ def test_test_tool_data_root_show_dir_detection(tiny_nuscenes_root, bevdet_rando
                                                 tmp_path):
     """The quickstart config as shipped, pointed at the tiny set with --data-root only."""
     import cv2
-    import numpy as np
 
     from tools import test as test_tool
 
