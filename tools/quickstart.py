@@ -17,16 +17,17 @@ Steps, each printed as it runs:
 5. compare the depth distributions with the LiDAR of the same scenes
    (``tools/analysis/depth_uncertainty.py``'s metrics: AbsRel, coverage of mean +- 1 sigma,
    AUSE);
-6. write into ``--work-dir``: ``config.py``, ``checkpoint.pth``, ``results.json`` (metrics,
-   the depth-uncertainty summary, wall times, machine load) and ``quickstart.png`` (camera
-   images, predicted vs ground-truth BEV, GaussianLSS opacity mask, depth calibration).
+6. write into ``--work-dir``: ``config.py``, ``results.json`` (metrics, the depth-uncertainty
+   summary, wall times, machine load, and ``checkpoint``: the path of the last epoch's
+   ``epoch_N.pth``, which mmengine's ``last_checkpoint`` file also names) and
+   ``quickstart.png`` (camera images, predicted vs ground-truth BEV, GaussianLSS opacity mask,
+   depth calibration).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -113,12 +114,11 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         cfg[split].dataset.data_root = data_root
     for split in ('val_evaluator', 'test_evaluator'):
-        # the detection metric reads the devkit tables and writes its json under these
+        # the detection metric reads the devkit tables (its json follows cfg.work_dir through
+        # the config's GaussianLSSResultsDirHook)
         if 'ann_file' in cfg[split]:
             cfg[split].data_root = data_root
             cfg[split].ann_file = data_root + Path(cfg[split].ann_file).name
-        if 'jsonfile_prefix' in cfg[split]:
-            cfg[split].jsonfile_prefix = str(work_dir / 'results')
     cfg.work_dir = str(work_dir)
     cfg.randomness = dict(seed=seed)
     if epochs is not None:
@@ -182,7 +182,6 @@ def main(argv: list[str] | None = None) -> dict:
     ckpts = sorted(work_dir.glob('epoch_*.pth'), key=lambda p: p.stat().st_mtime)
     if not ckpts:
         raise FileNotFoundError(f'no checkpoint was written to {work_dir}')
-    shutil.copyfile(ckpts[-1], work_dir / 'checkpoint.pth')
     log('evaluating on the held-out scenes (mini_val) ...')
     t = time.perf_counter()
     metrics = {k: float(v) for k, v in runner.test().items()}
@@ -195,7 +194,7 @@ def main(argv: list[str] | None = None) -> dict:
     save_picture(runner, work_dir / 'quickstart.png', depth['calibration_curve'])
     times['total_s'] = time.perf_counter() - t0
     results = dict(view_transform=args.view_transform, metrics=metrics,
-                   depth_uncertainty=depth, times=times,
+                   depth_uncertainty=depth, times=times, checkpoint=str(ckpts[-1]),
                    epochs=cfg.train_cfg.max_epochs,
                    batch_size=cfg.train_dataloader.batch_size,
                    lr=cfg.optim_wrapper.optimizer.lr, data_root=str(root),
@@ -207,7 +206,8 @@ def main(argv: list[str] | None = None) -> dict:
         f'{metrics.get("vehicle/iou@0.50", float("nan")):.4f}; depth vs LiDAR: AbsRel '
         f'{depth["abs_rel"]:.3f}, coverage at 1 sigma {100 * depth["coverage_k1"]:.1f} % '
         f'(Gaussian 68.3 %), AUSE {depth["ause"]:.3f}; total '
-        f'{times["total_s"] / 60:.1f} min; outputs in {work_dir}')
+        f'{times["total_s"] / 60:.1f} min; outputs in {work_dir} (checkpoint '
+        f'{ckpts[-1].name})')
     return results
 
 
