@@ -180,6 +180,9 @@ def test_config_is_bevfusions_with_the_camera_branch_only(mmdet3d_root_env):
     for key in ('train_dataloader', 'val_dataloader', 'test_dataloader', 'optim_wrapper',
                 'param_scheduler', 'train_cfg', 'val_evaluator'):
         assert cfg[key] == base[key], key
+    # upstream's hooks plus ours that puts the submission under the work dir
+    assert cfg.default_hooks == dict(base.default_hooks,
+                                     results_dir=dict(type='GaussianLSSResultsDirHook'))
     vt = m.view_transform
     assert vt.type == 'GaussianLSSTransform' and vt.bev_layout == 'xy'
     assert tuple(vt.bev_range) == (-54.0, -54.0, 54.0, 54.0) and tuple(vt.bev_scales) == (180, )

@@ -14,8 +14,10 @@ from mmengine.config import Config
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / 'configs' / 'quickstart' / 'bevdet_quickstart_cpu.py'
+# configs/bevfusion/ inherit mmdetection3d's BEVFusion config (MMDET3D_ROOT): loaded, with
+# their results_dir hook, by tests/detectors/test_bevfusion_camera.py when upstream is present
 CONFIGS = sorted(p for p in glob.glob(str(REPO / 'configs' / '**' / '*.py'), recursive=True)
-                 if '_base_' not in p)
+                 if '_base_' not in p and '/bevfusion/' not in p)
 
 
 def _evaluators(cfg) -> list:
