@@ -437,3 +437,10 @@ Models:
     Metadata:
       Backbone: 'ResNet-50 (nuImages init)'
       Resolution: 256x704
+
+  - Name: gaussianlss_bevfusion_camera_nus
+    In Collection: GaussianLSS-3D-Detection
+    Config: configs/bevfusion/gaussianlss_bevfusion_camera_nus.py
+    Metadata:
+      Backbone: 'Swin-T (ImageNet init, mmdetection3d projects/BEVFusion)'
+      Resolution: 256x704

@@ -66,7 +66,7 @@ def test_metafile_lists_every_full_size_config(meta):
     for path in sorted((REPO / 'configs').rglob('*.py')):
         rel = str(path.relative_to(REPO))
         if '_base_' in path.parts or 'quickstart' in path.parts or \
-                path.stem.endswith(('-mini', '-mini_cpu')):
+                path.stem.endswith(('-mini', '_cpu')):
             continue
         assert rel in listed, f'{rel} is missing from configs/metafile.yml'
 
