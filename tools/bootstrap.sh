@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Creates (or reuses) the project's environment in .venv/ with the pinned stack of
 # requirements/stack.lock.txt, builds mmcv 2.1.0 from source with its CPU ops, and installs
-# this repository in editable mode, which compiles the ops/ extension.
+# this repository in editable mode, which compiles the ops/ extension. It ends with
+# tools/check_env.py: every locked package at its version, `pip check` clean (less what
+# requirements/excludes.txt leaves out on purpose) and every locked package importing.
 #
 #   bash tools/bootstrap.sh          # idempotent: a second run checks two stamps and exits
 #
@@ -21,6 +23,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${GLSS_VENV:-$ROOT/.venv}"
 LOCK="$ROOT/requirements/stack.lock.txt"
+EXCLUDES="$ROOT/requirements/excludes.txt"   # what the lock leaves out on purpose (open3d), and why
 WHEELHOUSE="${GLSS_WHEELHOUSE:-${XDG_CACHE_HOME:-$HOME/.cache}/gaussianlss/wheels}"
 UV_VERSION="0.13.14"
 export MAX_JOBS="${MAX_JOBS:-$(nproc 2>/dev/null || echo 2)}"
@@ -34,7 +37,7 @@ die() {
 }
 
 hash_files() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
-env_key() { hash_files "$LOCK" "$ROOT/tools/bootstrap.sh"; }
+env_key() { hash_files "$LOCK" "$EXCLUDES" "$ROOT/tools/bootstrap.sh" "$ROOT/tools/check_env.py"; }
 ops_key() {
   # The extension depends on its sources, the build script and the compile mode.
   (cd "$ROOT" && find ops/csrc -type f | LC_ALL=C sort | xargs cat setup.py; \
@@ -87,7 +90,8 @@ if [[ "$ENV_READY" == 0 ]]; then
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "uv==$UV_VERSION" \
       || die "pip could not install uv==$UV_VERSION" "Check that PyPI is reachable from this machine."
   fi
-  UV=("$VENV/bin/uv" pip install --python "$VENV/bin/python" --constraint "$LOCK")
+  # --excludes: mmdet3d's metadata asks for open3d, which the lock leaves out (excludes.txt says why)
+  UV=("$VENV/bin/uv" pip install --python "$VENV/bin/python" --constraint "$LOCK" --excludes "$EXCLUDES")
 
   # -- stage 1: torch and the build tools mmcv compiles with -----------------------------------
   say "stage 1/4: torch, numpy and build tools"
@@ -142,10 +146,13 @@ if ! "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-build-isolation
 fi
 # (setuptools' editable mode builds ops/_C*.so in place, where `import ops` finds it.)
 
-# -- the environment must be consistent ---------------------------------------------------------
-if ! CHECK_OUT="$("$VENV/bin/python" -m pip check 2>&1)"; then
-  die "pip check reports broken requirements:" "$CHECK_OUT"
-fi
+# -- the environment must be whole: locked versions, pip check, every locked module imports ------
+say "checking the environment (tools/check_env.py: versions, pip check, imports)"
+"$VENV/bin/python" "$ROOT/tools/check_env.py" --lock "$LOCK" --excludes "$EXCLUDES" \
+  || die "the environment is incomplete (the lines above name each package and its error)" \
+    "A package that installed but does not import usually lacks a system library: install it" \
+    "(the error names the .so file) or, if the package is not needed, add it to" \
+    "requirements/excludes.txt with the reason and regenerate the lock (command at its top)."
 "$VENV/bin/python" - <<'PY' || die "the stack installed but does not import (see the traceback above)"
 import mmcv, mmdet, mmdet3d, mmengine, torch
 import mmdet3d.models  # noqa: F401  (registers mmdet3d's modules)
