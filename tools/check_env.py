@@ -163,7 +163,8 @@ def import_problems(pins: dict[str, str],
                 with warnings.catch_warnings():
                     warnings.simplefilter('ignore')
                     importlib.import_module(module)
-            except BaseException as err:  # noqa: B902  (SystemExit/KeyboardInterrupt too: name them)
+            # BaseException: a module that calls sys.exit() on import is reported, not obeyed
+            except BaseException as err:  # noqa: B902
                 if isinstance(err, KeyboardInterrupt):
                     raise
                 message = str(err).strip().splitlines()[0] if str(err).strip() else ''
