@@ -52,6 +52,11 @@ def test_data_root_leaves_paths_outside_the_old_root():
     assert changed == ['train_dataloader.dataset.dataset.data_root', 'test_evaluator.ann_file']
     with pytest.raises(ValueError, match='names no data_root'):
         _tool_utils().set_data_root(Config(dict(test_evaluator=dict(type='M'))), '/new')
+    # the config's own root again (as the README's commands pass it): nothing to move
+    same = Config(dict(data_root='data/nus/', test_dataloader=dict(dataset=dict(
+        type='X', data_root='data/nus/'))))
+    assert _tool_utils().set_data_root(same, 'data/nus') == []
+    assert same.test_dataloader.dataset.data_root == 'data/nus/'
 
 
 def test_amp_without_a_gpu_stops_with_our_message(monkeypatch):

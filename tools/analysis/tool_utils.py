@@ -203,12 +203,11 @@ def set_data_root(cfg, data_root: str) -> list[str]:
         for ds in _datasets((cfg.get(key) or {}).get('dataset')):
             if ds.get('data_root'):
                 old.add(_as_root(ds['data_root']))
-    old.discard(new)
-    changed = []
-
     if not old:
         raise ValueError('--data-root: the config names no data_root to replace (neither a '
                          '`data_root` variable nor a dataset with one)')
+    old.discard(new)  # the config's own root given again: nothing moves
+    changed = []
 
     def reroot(value: str) -> str | None:
         path = osp.normpath(value)
