@@ -11,8 +11,10 @@ Prints the metrics of the config's ``test_evaluator`` (the BEV IoUs, e.g.
 ``<work dir>/results``) and, with ``--out-json``, writes them to FILE. ``--show-dir`` draws
 every test sample, prediction against ground truth, as ``DIR/<sample_idx>_<token>.png``
 (``GaussianLSSShowResultsHook``: boxes in BEV and on the cameras for detection, with
-``--score-thr`` the lowest score drawn; the BEV maps for segmentation). It runs from any
-working directory (see tools/__init__.py).
+``--score-thr`` the lowest score drawn; the BEV maps for segmentation). A checkpoint that
+does not fit the config's model (keys missing or extra, shapes that differ) stops the run
+with those keys (``GaussianLSSCheckpointMatchHook``). It runs from any working directory (see
+tools/__init__.py).
 """
 from __future__ import annotations
 
@@ -69,6 +71,9 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = tool_utils.runner_config(args.config, args.launcher, args.cfg_options, args.work_dir,
                                    args.data_root)
     cfg.load_from = args.checkpoint
+    # mmengine loads load_from non-strictly; an evaluation must get every weight it needs
+    cfg.custom_hooks = list(cfg.get('custom_hooks') or []) + [
+        dict(type='GaussianLSSCheckpointMatchHook')]
     if args.show_dir is not None:
         # in place of mmdet3d's Det3DVisualizationHook (its 3D views need open3d)
         cfg.default_hooks.visualization = dict(
