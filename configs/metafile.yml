@@ -444,3 +444,10 @@ Models:
     Metadata:
       Backbone: 'Swin-T (ImageNet init, mmdetection3d projects/BEVFusion)'
       Resolution: 256x704
+
+  - Name: lss_r50_256x704_official_nus
+    In Collection: GaussianLSS-3D-Detection
+    Config: configs/detection/lss_r50_256x704_official_nus.py
+    Metadata:
+      Backbone: 'ResNet-50 (nuImages init)'
+      Resolution: 256x704

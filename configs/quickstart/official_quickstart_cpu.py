@@ -7,8 +7,8 @@
 #   Conv7x7 + Conv3x3 after it) on a 64 x 64 BEV over +-51.2 m with 64 channels, no BEV
 #   encoder, then GaussianLSSSparseQueryHead shrunk: 100 grid queries (10 x 10), the shared
 #   layer applied 6 times, D = 64 (4 heads, 4 points, FFN 128), 3 denoising groups.
-# The LSS baseline at this size: --cfg-options model.view_transform.type=LSSBaselineTransform
-# (it takes no lifting options: also pass the _delete_ of docs/detection.md's recipe).
+# The lifting options are GaussianLSS's (LSS takes none of them), so there is no one-line LSS
+# swap here; configs/detection/lss_r50_256x704_official_nus.py shows the full-size LSS version.
 _base_ = ['./bevdet_quickstart_cpu.py', '../_base_/models/sparse_query_head.py']
 bev_channels = 64
 head_range = [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]  # = the quickstart BEV and object filter

@@ -165,3 +165,29 @@ def test_official_model_trains_one_iteration_on_cpu_with_six_views(tiny_nuscenes
     # bias); every other parameter moves
     assert all(n.startswith('img_backbone.') and n.endswith('.bias') and
                ('.bn1.' in n or '.bn2.' in n) for n in still), sorted(still)[:8]
+
+
+def test_lss_baseline_in_the_authors_detector_differs_only_in_the_view_transformer():
+    """``lss_r50_256x704_official_nus.py``: everything but ``model.view_transform`` is the
+    official config's; the LSS transformer keeps its grid, widths and post-render convs and
+    builds in the detector (the detector's range check passes)."""
+    from mmdet3d.registry import MODELS
+    from mmengine.config import Config
+
+    lss = Config.fromfile(str(REPO / 'configs' / 'detection' / 'lss_r50_256x704_official_nus.py'))
+    glss = Config.fromfile(str(OFFICIAL))
+    for key in ('img_backbone', 'img_neck', 'bbox_head', 'data_preprocessor'):
+        assert lss.model[key] == glss.model[key], key
+    for key in ('train_dataloader', 'optim_wrapper', 'param_scheduler', 'train_cfg'):
+        assert lss[key] == glss[key], key
+    vt, gvt = lss.model.view_transform, glss.model.view_transform
+    assert vt.type == 'LSSBaselineTransform'
+    for key in ('in_channels', 'out_channels', 'image_size', 'depth_range', 'num_depth_bins',
+                'bev_range', 'bev_scales', 'mid_channels', 'num_res_blocks', 'bev_convs'):
+        assert vt[key] == gvt[key], key
+    model_cfg = copy.deepcopy(lss.model)
+    model_cfg.img_backbone.init_cfg = None  # random: the nuImages weights are not fetched
+    model = MODELS.build(model_cfg)
+    assert type(model.view_transform).__name__ == 'LSSBaselineTransform'
+    bev = model.view_transform.predict(torch.zeros(1, 1, 512, 2, 3))[1]
+    assert bev.shape[2] == 256  # the context channels the head reads
