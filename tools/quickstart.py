@@ -108,17 +108,12 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     interval with it."""
     from mmengine.config import Config
 
+    from tools.analysis import tool_utils
+
     cfg = Config.fromfile(str(config))
-    data_root = str(root).rstrip('/') + '/'
-    cfg.data_root = data_root
-    for split in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
-        cfg[split].dataset.data_root = data_root
-    for split in ('val_evaluator', 'test_evaluator'):
-        # the detection metric reads the devkit tables (its json follows cfg.work_dir through
-        # the config's GaussianLSSResultsDirHook)
-        if 'ann_file' in cfg[split]:
-            cfg[split].data_root = data_root
-            cfg[split].ann_file = data_root + Path(cfg[split].ann_file).name
+    # datasets, the evaluators' devkit tables and the map stages move to ``root``; the
+    # detection json follows cfg.work_dir through the config's GaussianLSSResultsDirHook
+    tool_utils.set_data_root(cfg, str(root))
     cfg.work_dir = str(work_dir)
     cfg.randomness = dict(seed=seed)
     if epochs is not None:
