@@ -6,6 +6,8 @@
 # requirements/excludes.txt leaves out on purpose) and every locked package importing.
 #
 #   bash tools/bootstrap.sh          # idempotent: a second run checks two stamps and exits
+#   bash tools/bootstrap.sh --check  # only says whether that second run would do nothing
+#                                    # (exit 0) or would install or build (exit 1)
 #
 # Environment variables:
 #   PYTHON        the Python 3.11 interpreter to build the venv from (default: python3.11,
@@ -55,6 +57,14 @@ if [[ -x "$VENV/bin/python" && -f "$ENV_STAMP" && "$(cat "$ENV_STAMP")" == "$(en
   ENV_READY=1
 else
   ENV_READY=0
+fi
+if [[ "${1:-}" == "--check" ]]; then
+  if [[ "$ENV_READY" == 1 ]]; then
+    say "$VENV is current, but ops/ changed since its build: a run would rebuild the extension"
+  else
+    say "$VENV is missing or not current for $LOCK: a run would install the stack"
+  fi
+  exit 1
 fi
 
 cd "$ROOT"
