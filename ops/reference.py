@@ -23,7 +23,7 @@ MIN_ALPHA = 1.0 / 255.0
 MIN_TRANSMITTANCE = 1e-4
 FOOTPRINT_SIGMAS = 3.0
 
-__all__ = ['rasterize_bev_gaussians_reference', 'reference_forward']
+__all__ = ['rasterize_bev_gaussians_reference', 'reference_forward', 'check_values']
 
 
 def _chunk(px: Tensor, py: Tensor, mu: Tensor, conic: Tensor, opac: Tensor, feats: Tensor,
@@ -42,13 +42,27 @@ def _chunk(px: Tensor, py: Tensor, mu: Tensor, conic: Tensor, opac: Tensor, feat
     dx = px[:, None] - mu[None, :, 0]
     dy = py[:, None] - mu[None, :, 1]
     a_, b_, c_ = conic[:, 0], conic[:, 1], conic[:, 2]
-    # Same evaluation order as the kernels so that decisions agree bit for bit.
-    power = -0.5 * (a_ * dx * dx + 2 * b_ * dx * dy + c_ * dy * dy)
-    alpha = torch.clamp(opac * torch.exp(power), max=MAX_ALPHA)
+    zero = torch.zeros((), dtype=dx.dtype, device=dx.device)
+
+    def power_of(dx, dy):
+        # Same evaluation order as the kernels so that decisions agree bit for bit.
+        return -0.5 * (a_ * dx * dx + 2 * b_ * dx * dy + c_ * dy * dy)
+
     with torch.no_grad():
+        og = opac * torch.exp(power_of(dx, dy))
         keep = (dx.abs() <= radius) & (dy.abs() <= radius)
-        keep &= alpha >= torch.tensor(MIN_ALPHA, dtype=alpha.dtype)
-    a = torch.where(keep, alpha, torch.zeros((), dtype=alpha.dtype))
+        keep &= og >= torch.tensor(MIN_ALPHA, dtype=og.dtype)  # False for a NaN o g too
+        clamped = og > MAX_ALPHA
+    # The differentiable branch sees only what the kernels compute: the kept pairs' offsets
+    # (others get d = 0) and no exp at clamped pairs (alpha is the constant 0.99 there).
+    # Otherwise a skipped pair whose d^T conic d overflows, or an exp(+inf) under the clamp,
+    # would put 0 * inf = NaN into the backward of a Gaussian that the kernels treat as
+    # finite.
+    dxk, dyk = torch.where(keep, dx, zero), torch.where(keep, dy, zero)
+    power = torch.where(clamped, zero, power_of(dxk, dyk))
+    alpha = torch.where(clamped, torch.full((), MAX_ALPHA, dtype=dx.dtype, device=dx.device),
+                        opac * torch.exp(power))
+    a = torch.where(keep, alpha, zero)
     if alpha_blend:
         one_minus = 1 - a
         incl = torch.cumprod(one_minus, dim=1)  # T after each Gaussian, sequential product
@@ -68,7 +82,50 @@ def _chunk(px: Tensor, py: Tensor, mu: Tensor, conic: Tensor, opac: Tensor, feat
     else:
         w = a
         final_t = torch.ones(px.shape[0], dtype=a.dtype, device=a.device)
-    return w @ feats, final_t
+    return _weighted_sum(w, feats), final_t
+
+
+def _weighted_sum(w: Tensor, feats: Tensor) -> Tensor:
+    """``w @ feats`` in which a pair with weight 0 contributes nothing even when its features
+    are NaN / Inf (the kernels only add composited pairs, so 0 * inf never happens there)."""
+    bad = ~torch.isfinite(feats).all(1)
+    if not bad.any():
+        return w @ feats
+    good = ~bad
+    out = w[:, good] @ feats[good]
+    wb = w[:, bad]
+    # (P, k, C) for the k Gaussians with non-finite features only: IEEE w f where w != 0.
+    contrib = torch.where((wb != 0)[:, :, None], wb[:, :, None] * feats[bad][None],
+                          torch.zeros((), dtype=w.dtype, device=w.device))
+    return out + contrib.sum(1)
+
+
+def check_values(means: Tensor, covs: Tensor, opacities: Tensor, batch_ids: Tensor,
+                 batch_size: int) -> None:
+    """The op's value contract (docs/ops.md, "Input contract"), with the kernels' messages:
+    the first Gaussian (lowest index; then batch id, means, covs, opacity) that breaks it is a
+    ValueError naming the tensor, the index and the value."""
+    checks = (
+        ('batch_ids', (batch_ids < 0) | (batch_ids >= batch_size),
+         lambda i: f'batch_ids must lie in [0, batch_size = {batch_size}), '
+                   f'got batch_ids[{i}] = {batch_ids[i].item()}'),
+        ('means', ~torch.isfinite(means).all(1),
+         lambda i: f'means must be finite, got means[{i}] = {_row(means[i])}'),
+        ('covs', ~torch.isfinite(covs).all(1),
+         lambda i: f'covs must be finite, got covs[{i}] = {_row(covs[i])}'),
+        ('opacities', ~((opacities >= 0) & (opacities <= 1)),
+         lambda i: f'opacities must lie in [0, 1], got opacities[{i}] = '
+                   f'{_row(opacities[i])}'),
+    )
+    first = [(int(bad.nonzero()[0]), k) for k, (_, bad, _) in enumerate(checks) if bad.any()]
+    if first:
+        i, k = min(first)
+        raise ValueError(f'rasterize_bev_gaussians_reference: {checks[k][2](i)}')
+
+
+def _row(t: Tensor) -> str:
+    values = [f'{v:.9g}' for v in t.reshape(-1).tolist()]
+    return values[0] if t.dim() == 0 else '(' + ', '.join(values) + ')'
 
 
 def reference_forward(means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
@@ -89,16 +146,18 @@ def reference_forward(means: Tensor, covs: Tensor, features: Tensor, opacities: 
         return (out_flat.view(batch_size, height, width, channels).permute(0, 3, 1, 2)
                 .contiguous(), final_t.view(batch_size, height, width))
 
+    check_values(means, covs, opacities, batch_ids, batch_size)
     sxx, sxy, syy = covs[:, 0], covs[:, 1], covs[:, 2]
     with torch.no_grad():
         det_nograd = sxx * syy - sxy * sxy
-        finite = (torch.isfinite(means).all(1) & torch.isfinite(covs).all(1)
-                  & torch.isfinite(opacities))
-        valid = finite & (sxx > 0) & (syy > 0) & (det_nograd > 0)
+        # Positive definite in the input dtype: det > 0 and finite, conic finite.
+        valid = (sxx > 0) & (syy > 0) & (det_nograd > 0) & torch.isfinite(det_nograd)
+        for entry in (syy, -sxy, sxx):
+            valid &= torch.isfinite(entry / det_nograd)
         lam = 0.5 * (sxx + syy) + torch.sqrt(0.25 * ((sxx - syy) * (sxx - syy)) + sxy * sxy)
         radius = torch.ceil(FOOTPRINT_SIGMAS * torch.sqrt(lam))
-    # Invalid Gaussians are replaced by harmless values through torch.where, so they get an
-    # exactly zero gradient and never produce NaNs in the backward.
+    # Gaussians that are not positive definite are replaced by harmless values through
+    # torch.where, so they get an exactly zero gradient and never produce NaNs in the backward.
     one = torch.ones((), dtype=dtype, device=device)
     zero = torch.zeros((), dtype=dtype, device=device)
     vx = valid[:, None]

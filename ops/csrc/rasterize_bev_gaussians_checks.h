@@ -9,8 +9,9 @@
 // backend ("rasterize_bev_gaussians_forward (CPU): ...") and name the argument, what it must
 // be and what it was, with shapes and dtypes spelled as Python spells them ((10, 2),
 // torch.float32). Device placement is checked relative to `means`; each backend adds its own
-// device and size limits, and the batch-id range (which needs the values) is checked by the
-// kernels as they read them (throw_bad_batch_id), so no check forces a device sync.
+// device and size limits, and the value checks (batch-id range, finite means and covs,
+// opacities in [0, 1]: first_bad_value below) are made by the kernels as they read the
+// values, so no check forces a device sync.
 #pragma once
 
 #include <ATen/core/Tensor.h>
@@ -18,6 +19,7 @@
 #include <c10/util/Exception.h>
 #include <c10/util/string_view.h>
 
+#include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <sstream>
@@ -157,6 +159,64 @@ inline void check_backward_state(const char* op, const at::Tensor& grad_out,
   TORCH_CHECK_VALUE(false, op, ": batch_ids must lie in [0, batch_size = ", B,
                     "), got batch_ids[", index, "] = ", value);
   std::abort();  // not reached
+}
+
+// The value contract of the Gaussians (docs/ops.md, "Input contract"): per Gaussian i, in
+// this order, batch_ids[i] in [0, B), means[i] and covs[i] finite, opacities[i] in [0, 1]
+// (NaN is not in it). The first offending Gaussian (lowest i, then this order) is reported.
+// Each kernel tests it where it reads the values anyway (the CPU kernel in one pass before
+// its preparation, the CUDA kernels in their preprocessing, read back with the pair count),
+// so the check costs no device synchronisation. Features and grad_out may hold anything:
+// NaN / Inf there propagate through the arithmetic like in any linear op.
+enum class BadValue : int { kBatchId = 0, kMeans = 1, kCovs = 2, kOpacities = 3, kNone = 4 };
+
+// What is wrong with Gaussian i, kNone when nothing (the contract above).
+template <typename T>
+inline BadValue first_bad_value(const T* means, const T* covs, const T* opacities,
+                                const int64_t* batch_ids, int64_t i, int64_t B) {
+  if (batch_ids[i] < 0 || batch_ids[i] >= B) return BadValue::kBatchId;
+  if (!(std::isfinite(means[2 * i]) && std::isfinite(means[2 * i + 1])))
+    return BadValue::kMeans;
+  if (!(std::isfinite(covs[3 * i]) && std::isfinite(covs[3 * i + 1]) &&
+        std::isfinite(covs[3 * i + 2])))
+    return BadValue::kCovs;
+  const T o = opacities[i];
+  if (!(o >= T(0) && o <= T(1))) return BadValue::kOpacities;
+  return BadValue::kNone;
+}
+
+// The error for Gaussian `index` breaking the value contract in the way `what` says; the
+// tensors may live on any device (their row is read here, on the error path only).
+[[noreturn]] inline void throw_bad_value(const char* op, BadValue what, int64_t index,
+                                         const at::Tensor& means, const at::Tensor& covs,
+                                         const at::Tensor& opacities,
+                                         const at::Tensor& batch_ids, int64_t B) {
+  auto row = [&](const at::Tensor& t) {
+    const at::Tensor r = t[index].to(at::kCPU, at::kDouble).contiguous().reshape({-1});
+    const double* v = r.data_ptr<double>();
+    std::ostringstream s;
+    s.precision(9);
+    s << (r.numel() > 1 ? "(" : "");
+    for (int64_t k = 0; k < r.numel(); ++k) s << (k ? ", " : "") << v[k];
+    s << (r.numel() > 1 ? ")" : "");
+    return s.str();
+  };
+  switch (what) {
+    case BadValue::kBatchId:
+      throw_bad_batch_id(op, B, index, batch_ids[index].item<int64_t>());
+    case BadValue::kMeans:
+      TORCH_CHECK_VALUE(false, op, ": means must be finite, got means[", index, "] = ",
+                        row(means));
+    case BadValue::kCovs:
+      TORCH_CHECK_VALUE(false, op, ": covs must be finite, got covs[", index, "] = ",
+                        row(covs));
+    case BadValue::kOpacities:
+      TORCH_CHECK_VALUE(false, op, ": opacities must lie in [0, 1], got opacities[", index,
+                        "] = ", row(opacities));
+    case BadValue::kNone:
+      break;
+  }
+  TORCH_CHECK(false, op, ": internal error: no bad value at Gaussian ", index);
 }
 
 }  // namespace gaussian_lss

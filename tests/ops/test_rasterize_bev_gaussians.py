@@ -260,9 +260,11 @@ def test_invalid_gaussians_contribute_nothing(device, blend):
     bad_c[0] = torch.tensor([1.0, 2.0, 1.0])            # det < 0
     bad_c[1] = torch.tensor([-1.0, 0.0, 2.0])           # s_xx < 0
     bad_c[2] = torch.tensor([1.0, 1.0, 1.0])            # det = 0
-    bad_c[3, 1] = float('inf')
-    bad_m[4, 0] = float('nan')
-    bad_o[5] = float('nan')
+    # Positive definite, but not in float64: det overflows, a conic entry overflows.
+    bad_c[3] = torch.tensor([1e200, 0.0, 1e200], dtype=torch.float64)
+    bad_c[4] = torch.tensor([1.0, 0.0, 1e-310], dtype=torch.float64)
+    bad_o[5] = 0.0                                       # opacity 0 (valid, draws nothing)
+    # NaN / Inf means and covs are errors (test_rasterize_fuzz.py).
     bad_f = torch.randn(6, 4, dtype=torch.float64)
     mm, cc, ff = torch.cat([bad_m, m]), torch.cat([bad_c, c]), torch.cat([bad_f, f])
     oo, bb = torch.cat([bad_o, o]), torch.cat([torch.zeros(6, dtype=torch.int64), b])
@@ -341,7 +343,8 @@ def _gradcheck_inputs(device):
     # footprint, 1/255 and stop decision boundaries (a measure-zero set).
     m, c, f, o, b = random_gaussians(6, 2, 10, 12, seed=11, var_range=(0.5, 3.0))
     m = m.clamp(1.0, 9.0)
-    o = torch.tensor([0.3, 0.45, 0.6, 0.75, 0.9, 1.0], dtype=torch.float64)
+    # 0.9995, not 1: gradcheck's finite differences step o by 1e-6 and must stay in [0, 1].
+    o = torch.tensor([0.3, 0.45, 0.6, 0.75, 0.9, 0.9995], dtype=torch.float64)
     return [t.to(device).requires_grad_(i < 4) for i, t in enumerate((m, c, f, o, b))]
 
 

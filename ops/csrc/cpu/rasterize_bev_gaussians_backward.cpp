@@ -196,7 +196,9 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
         const scalar_t gval = std::exp(gaussian_power(s, dx, dy));
         const scalar_t og = s.o * gval;
         const scalar_t alpha = og < kMax ? og : kMax;
-        if (alpha < kMin) continue;
+        // og >= 1/255 is alpha >= 1/255 (0.99 > 1/255), and also skips a NaN o g (an
+        // overflowing d^T conic d far from a thin Gaussian), as the reference does.
+        if (!(og >= kMin)) continue;
         if (!any) {
           std::fill(pf, pf + C, scalar_t(0));
           any = true;
@@ -355,7 +357,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
   auto grad_features = at::empty({N, C}, fopts);
   auto grad_opac = at::empty({N}, fopts);
   if (N == 0) return {grad_means, grad_covs, grad_features, grad_opac};
-  check_batch_ids(kBackwardOp, batch_ids.data_ptr<int64_t>(), N, batch_size);
+  check_gaussian_values(kBackwardOp, means, covs, opacities, batch_ids, batch_size);
 
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_backward_cpu", [&] {
     GLSS_PROF_T(t_find);

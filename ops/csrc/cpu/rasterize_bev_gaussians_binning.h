@@ -100,8 +100,9 @@ GLSS_HOT_INLINE void clip_by_interval(double m, double xlo, double xhi, int32_t&
   if (b < hi) hi = static_cast<int32_t>(std::max<int64_t>(b, static_cast<int64_t>(lo) - 1));
 }
 
-// Preprocesses Gaussian i. Returns false when it can contribute nowhere (invalid covariance
-// or non-finite input, opacity too small for any alpha >= 1/255, footprint off the grid).
+// Preprocesses Gaussian i. Returns false when it can contribute nowhere (covariance not
+// positive definite in scalar_t, opacity 0, footprint off the grid). The inputs have passed
+// check_gaussian_values (finite means and covs, opacity in [0, 1]).
 template <typename scalar_t>
 GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, const scalar_t* opac,
                        const int64_t* bids, int64_t i, int64_t H, int64_t W,
@@ -109,17 +110,18 @@ GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, con
   const scalar_t mx = means[2 * i], my = means[2 * i + 1];
   const scalar_t sxx = covs[3 * i], sxy = covs[3 * i + 1], syy = covs[3 * i + 2];
   const scalar_t o = opac[i];
-  if (!(std::isfinite(mx) && std::isfinite(my) && std::isfinite(sxx) && std::isfinite(sxy) &&
-        std::isfinite(syy) && std::isfinite(o)))
-    return false;
   const scalar_t det = sxx * syy - sxy * sxy;
-  if (!(sxx > 0 && syy > 0 && det > 0)) return false;
+  // det must also be finite and the conic representable: a det that overflows (variances
+  // beyond ~1e19 px^2 in float32) or a conic entry that does (det near the underflow) has
+  // no usable inverse in scalar_t, so the Gaussian is "not positive definite" (docs/ops.md).
+  if (!(sxx > 0 && syy > 0 && det > 0 && std::isfinite(det))) return false;
   if (!(o > 0)) return false;  // alpha <= o * g <= 0 < 1/255 everywhere
   s.mx = mx;
   s.my = my;
   s.A = syy / det;
   s.B = -sxy / det;
   s.Cc = sxx / det;
+  if (!(std::isfinite(s.A) && std::isfinite(s.B) && std::isfinite(s.Cc))) return false;
   s.o = o;
   s.batch = static_cast<int32_t>(bids[i]);
 

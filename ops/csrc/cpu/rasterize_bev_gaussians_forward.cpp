@@ -170,7 +170,9 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
         const scalar_t dx = static_cast<scalar_t>(c) + half - s.mx;
         const scalar_t og = s.o * std::exp(gaussian_power(s, dx, dy));
         const scalar_t alpha = og < kMax ? og : kMax;
-        if (alpha < kMin) continue;
+        // og >= 1/255 is alpha >= 1/255 (0.99 > 1/255), and also skips a NaN o g (an
+        // overflowing d^T conic d far from a thin Gaussian), as the reference does.
+        if (!(og >= kMin)) continue;
         scalar_t w;
         if (kAlpha) {
           const scalar_t test_T = T[p] * (scalar_t(1) - alpha);
@@ -304,7 +306,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_cpu(
             at::zeros({batch_size, height, width}, fopts.dtype(at::kInt)),
             make_state(nullptr, dtype, N, batch_size, height, width, alpha)};
   }
-  check_batch_ids(kForwardOp, batch_ids.data_ptr<int64_t>(), N, batch_size);
+  check_gaussian_values(kForwardOp, means, covs, opacities, batch_ids, batch_size);
   GLSS_PROF_ADD(kCheck, t_check);
   GLSS_PROF_T(t_alloc);
   auto out = at::empty({batch_size, C, height, width}, fopts);

@@ -24,14 +24,20 @@ void check_inputs(const char* op, const at::Tensor& means, const at::Tensor& cov
               op, ": output too large");
 }
 
-void check_batch_ids(const char* op, const int64_t* bids, int64_t N, int64_t B) {
-  int64_t bad = -1;
-  for (int64_t i = 0; i < N; ++i)
-    if (bids[i] < 0 || bids[i] >= B) {
-      bad = i;
-      break;
+void check_gaussian_values(const char* op, const at::Tensor& means, const at::Tensor& covs,
+                           const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B) {
+  const int64_t N = batch_ids.size(0);
+  AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "rasterize_bev_gaussians_check_values", [&] {
+    const scalar_t* m = means.data_ptr<scalar_t>();
+    const scalar_t* cv = covs.data_ptr<scalar_t>();
+    const scalar_t* op_ = opacities.data_ptr<scalar_t>();
+    const int64_t* bid = batch_ids.data_ptr<int64_t>();
+    for (int64_t i = 0; i < N; ++i) {
+      const BadValue bad = first_bad_value(m, cv, op_, bid, i, B);
+      if (bad != BadValue::kNone)
+        throw_bad_value(op, bad, i, means, covs, opacities, batch_ids, B);
     }
-  if (bad >= 0) throw_bad_batch_id(op, B, bad, bids[bad]);
+  });
 }
 
 namespace {

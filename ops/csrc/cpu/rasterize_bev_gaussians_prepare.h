@@ -18,8 +18,11 @@ void check_inputs(const char* op, const at::Tensor& means, const at::Tensor& cov
                   const at::Tensor& features, const at::Tensor& opacities,
                   const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W);
 
-// Every batch id in [0, B); otherwise the shared "bad batch id" error naming the first one.
-void check_batch_ids(const char* op, const int64_t* bids, int64_t N, int64_t B);
+// The value contract (first_bad_value in ../rasterize_bev_gaussians_checks.h) on contiguous
+// CPU inputs, one pass over the Gaussians: the first offending one is an error naming the
+// tensor, the index and the value.
+void check_gaussian_values(const char* op, const at::Tensor& means, const at::Tensor& covs,
+                           const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B);
 
 // Preprocessed Gaussians and their binning: a pure function of means, covs, opacities,
 // batch_ids, (B, H, W) and the blend mode.

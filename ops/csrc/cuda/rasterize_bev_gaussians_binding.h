@@ -56,8 +56,17 @@ inline cuda::ScratchAllocator make_allocator(TorchScratch& scratch) {
   return cuda::ScratchAllocator{&allocate_scratch, &scratch};
 }
 
+static_assert(cuda::kBadBatchId == static_cast<int>(BadValue::kBatchId) &&
+                  cuda::kBadMeans == static_cast<int>(BadValue::kMeans) &&
+                  cuda::kBadCovs == static_cast<int>(BadValue::kCovs) &&
+                  cuda::kBadOpacities == static_cast<int>(BadValue::kOpacities) &&
+                  cuda::kBadNone == static_cast<int>(BadValue::kNone),
+              "the CUDA kernels' value checks differ from rasterize_bev_gaussians_checks.h");
+
 inline void check_result(const cuda::Result& r, const char* op, const TorchScratch& scratch,
-                         const at::Tensor& batch_ids, int64_t batch_size) {
+                         const at::Tensor& means, const at::Tensor& covs,
+                         const at::Tensor& opacities, const at::Tensor& batch_ids,
+                         int64_t batch_size) {
   if (r.ok()) return;
   switch (r.status) {
     case cuda::Status::kCudaError:
@@ -65,8 +74,10 @@ inline void check_result(const cuda::Result& r, const char* op, const TorchScrat
     case cuda::Status::kAllocationFailed:
       if (scratch.error) std::rethrow_exception(scratch.error);
       TORCH_CHECK(false, op, ": allocating scratch memory (", r.where, ") failed");
-    case cuda::Status::kBadBatchId:  // the one value read back, on the error path only
-      throw_bad_batch_id(op, batch_size, r.index, batch_ids[r.index].item<int64_t>());
+    case cuda::Status::kBadBatchId:  // the offending row is read back, on the error path only
+    case cuda::Status::kBadValue:
+      throw_bad_value(op, static_cast<BadValue>(r.bad_check), r.index, means, covs, opacities,
+                      batch_ids, batch_size);
     default:
       TORCH_CHECK(false, op, ": ", cuda::status_message(r.status), " (", r.where, ")");
   }
@@ -140,7 +151,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward(
     o.final_T = final_T.data_ptr<scalar_t>();
     o.n_contrib = n_contrib.data_ptr<int32_t>();
     const cuda::Result r = cuda::rasterize_forward(in, o, make_allocator(scratch), stream);
-    check_result(r, Device::kForwardOp, scratch, batch_ids, batch_size);
+    check_result(r, Device::kForwardOp, scratch, means, covs, opacities, batch_ids,
+                 batch_size);
   });
   // The CUDA backward rebuilds its binning from the inputs: its state carries nothing.
   return {out, final_T, n_contrib, at::zeros({kStateSize}, fopts.dtype(at::kLong))};
@@ -189,7 +201,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward(
     a.grad_features = grad_features.data_ptr<scalar_t>();
     a.grad_opacities = grad_opacities.data_ptr<scalar_t>();
     const cuda::Result r = cuda::rasterize_backward(in, a, make_allocator(scratch), stream);
-    check_result(r, Device::kBackwardOp, scratch, batch_ids, batch_size);
+    check_result(r, Device::kBackwardOp, scratch, means, covs, opacities, batch_ids,
+                 batch_size);
   });
   return {grad_means, grad_covs, grad_features, grad_opacities};
 }

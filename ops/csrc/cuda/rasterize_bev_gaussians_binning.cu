@@ -61,17 +61,29 @@ __global__ void preprocess_kernel(int64_t n, const T* __restrict__ means,
   tile_rect[i] = make_int4(0, 0, -1, -1);
   tiles_touched[i] = 0;
 
+  // The value contract (first_bad_value in ../rasterize_bev_gaussians_checks.h, same order):
+  // the lowest (Gaussian, check) pair that fails, as 4 i + check, read back with the pair
+  // count (the one synchronisation the binning has anyway). A bad Gaussian is not binned.
   const int64_t b = batch_ids[i];
+  const T mx = means[2 * i + 0];
+  const T my = means[2 * i + 1];
+  const T sxx = covs[3 * i + 0], sxy = covs[3 * i + 1], syy = covs[3 * i + 2];
+  int bad = kBadNone;
   if (b < 0 || b >= batch_size) {
-    atomicMin(first_bad, static_cast<unsigned long long>(i));
+    bad = kBadBatchId;
+  } else if (!(finite_(mx) && finite_(my))) {
+    bad = kBadMeans;
+  } else if (!(finite_(sxx) && finite_(sxy) && finite_(syy))) {
+    bad = kBadCovs;
+  } else if (!(finite_(o) && o >= T(0) && o <= T(1))) {
+    bad = kBadOpacities;
+  }
+  if (bad != kBadNone) {
+    atomicMin(first_bad, static_cast<unsigned long long>(i) * kBadNone + bad);
     return;
   }
   Geometry<T> geo;
-  const T mx = means[2 * i + 0];
-  const T my = means[2 * i + 1];
-  if (!gaussian_geometry(mx, my, covs[3 * i + 0], covs[3 * i + 1], covs[3 * i + 2], o, &geo)) {
-    return;
-  }
+  if (!gaussian_geometry(mx, my, sxx, sxy, syy, o, &geo)) return;
   conic[3 * i + 0] = geo.conic_a;
   conic[3 * i + 1] = geo.conic_b;
   conic[3 * i + 2] = geo.conic_c;
@@ -214,7 +226,7 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, un, &order_out, "sorted opacity order"));
   GLSS_RESULT_TRY(take(scratch, un, &rank, "ranks"));
   GLSS_RESULT_TRY(take(scratch, 1, &first_bad, "error flag"));
-  // All ones = no bad batch id (atomicMin lowers it to the first bad index).
+  // All ones = no bad value (atomicMin lowers it to the first bad 4 i + check).
   GLSS_CUDA_TRY(cudaMemsetAsync(first_bad, 0xff, sizeof(unsigned long long), stream),
                 "cudaMemsetAsync(error flag)");
 
@@ -254,7 +266,7 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
       n, by_opacity ? order_out : nullptr, rank);
   GLSS_LAUNCH_CHECK("rank_kernel launch");
 
-  // The number of (Gaussian, tile) pairs sizes the key arrays: read it (and the batch-id
+  // The number of (Gaussian, tile) pairs sizes the key arrays: read it (and the value
   // check) back to the host. Pageable host memory makes the copy synchronous; the stream
   // synchronisation also surfaces errors of the kernels above.
   int64_t total = 0;
@@ -266,8 +278,14 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                 "cudaMemcpyAsync(error flag)");
   GLSS_CUDA_TRY(cudaStreamSynchronize(stream), "cudaStreamSynchronize(after preprocessing)");
   if (bad != ~0ull) {
-    Result r = failure(Status::kBadBatchId, "batch_ids");
-    r.index = static_cast<int64_t>(bad);
+    const int check = static_cast<int>(bad % kBadNone);
+    Result r = failure(check == kBadBatchId ? Status::kBadBatchId : Status::kBadValue,
+                       check == kBadBatchId ? "batch_ids"
+                       : check == kBadMeans ? "means"
+                       : check == kBadCovs  ? "covs"
+                                            : "opacities");
+    r.index = static_cast<int64_t>(bad / kBadNone);
+    r.bad_check = check;
     return r;
   }
   if (total >= (int64_t{1} << 31)) {
@@ -339,6 +357,8 @@ const char* status_message(Status status) {
       return "scratch allocation failed";
     case Status::kBadBatchId:
       return "batch_ids must lie in [0, batch_size)";
+    case Status::kBadValue:
+      return "means and covs must be finite, opacities in [0, 1]";
     case Status::kTooLarge:
       return "problem too large for the CUDA kernels";
     case Status::kBadArgument:

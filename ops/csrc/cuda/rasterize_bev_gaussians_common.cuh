@@ -133,8 +133,10 @@ struct Geometry {
   T radius;                     // ceil(3 sqrt(lambda_max)), an integer value
 };
 
-// Returns false for an invalid Gaussian (non-finite mean, covariance or opacity, or a
-// covariance that is not positive definite), which is skipped everywhere.
+// Returns false for a Gaussian whose covariance is not positive definite in T (the CPU
+// kernel's rule: s_xx, s_yy > 0, det > 0 and finite, conic finite), which is skipped
+// everywhere. Non-finite means / covs and opacities outside [0, 1] never get here: the
+// preprocessing reports them as errors (the value contract); the test stays as a guard.
 template <typename T>
 __device__ __forceinline__ bool gaussian_geometry(T mx, T my, T sxx, T sxy, T syy, T opacity,
                                                   Geometry<T>* g) {
@@ -144,11 +146,12 @@ __device__ __forceinline__ bool gaussian_geometry(T mx, T my, T sxx, T sxy, T sy
   }
   if (!(sxx > T(0) && syy > T(0))) return false;
   const T det = sub_rn(mul_rn(sxx, syy), mul_rn(sxy, sxy));
-  if (!(det > T(0))) return false;
+  if (!(det > T(0) && finite_(det))) return false;
   g->det = det;
   g->conic_a = div_rn(syy, det);
   g->conic_b = div_rn(-sxy, det);
   g->conic_c = div_rn(sxx, det);
+  if (!(finite_(g->conic_a) && finite_(g->conic_b) && finite_(g->conic_c))) return false;
   const T mid = mul_rn(T(0.5), add_rn(sxx, syy));
   const T diff = sub_rn(sxx, syy);
   const T disc = add_rn(mul_rn(T(0.25), mul_rn(diff, diff)), mul_rn(sxy, sxy));
@@ -209,7 +212,9 @@ __device__ __forceinline__ PixelAlpha<T> pixel_alpha(T px, T py, T mx, T my, T a
     // min(kMaxAlpha, o g) written as the CPU kernel does (same result for a NaN o g too).
     r.alpha = og < T(kMaxAlpha) ? og : T(kMaxAlpha);
     r.clamped = og > T(kMaxAlpha);
-    r.hit = r.alpha >= T(kMinAlpha);
+    // og, not alpha: the same test (kMaxAlpha > kMinAlpha) but false for a NaN o g (an
+    // overflowing power far from a thin Gaussian), which the CPU kernel skips too.
+    r.hit = og >= T(kMinAlpha);
   }
   return r;
 }

@@ -52,6 +52,7 @@ enum class Status : int {
   kCudaError,          // a CUDA runtime call or kernel launch failed: see cuda_error / where
   kAllocationFailed,   // ScratchAllocator::allocate returned nullptr
   kBadBatchId,         // some batch_ids[i] outside [0, batch_size)
+  kBadValue,           // non-finite means[i] / covs[i], or opacities[i] outside [0, 1]
   kTooLarge,           // sizes beyond what the 32-bit list positions / 64-bit keys can hold
   kBadArgument,        // negative size, null pointer for a non-empty array, unknown blend
 };
@@ -60,10 +61,20 @@ struct Result {
   Status status = Status::kOk;
   cudaError_t cuda_error = cudaSuccess;
   const char* where = "";  // static string naming the step that failed
-  int64_t index = -1;      // kBadBatchId: the lowest i with batch_ids[i] out of range
+  int64_t index = -1;      // kBadBatchId / kBadValue: the offending Gaussian (see bad_check)
+  int bad_check = -1;      // which check it failed: kBadBatchId .. kBadOpacities below
 
   bool ok() const { return status == Status::kOk; }
 };
+
+// The per-Gaussian value checks, in the order they are made (the same as
+// gaussian_lss::BadValue in ../rasterize_bev_gaussians_checks.h, which the binding
+// static_asserts): the first failing one of the lowest failing Gaussian is reported.
+constexpr int kBadBatchId = 0;
+constexpr int kBadMeans = 1;
+constexpr int kBadCovs = 2;
+constexpr int kBadOpacities = 3;
+constexpr int kBadNone = 4;  // also the number of checks
 
 // Human-readable name of a status (static string).
 const char* status_message(Status status);
