@@ -53,7 +53,7 @@ def make_extensions():
     import torch
     from torch.utils.cpp_extension import CUDA_HOME, CppExtension, CUDAExtension
 
-    sources = _sources('*.cpp', 'cpu/*.cpp', 'autograd/*.cpp', 'meta/*.cpp')
+    sources = _sources('*.cpp', 'cpu/*.cpp', 'autograd/*.cpp', 'autocast/*.cpp', 'meta/*.cpp')
     # -ffp-contract=off: the CPU kernel evaluates alpha in the forward, in the backward and
     # as the PyTorch reference does, so the 1/255 cut and T < 1e-4 stop decisions agree.
     # -fno-math-errno: sqrt becomes one instruction (vectorisable); no result changes.

@@ -14,11 +14,13 @@ def _check_arguments(means: Tensor, covs: Tensor, features: Tensor, opacities: T
                      blend: str) -> None:
     """What only Python can check: that tensors are tensors, ints are ints, blend a str.
 
-    Everything else (shapes, dtypes, devices, sizes >= 1, blend value, batch-id range) is
-    checked once, in C++ (``ops/csrc/rasterize_bev_gaussians_checks.h``), by the kernel of the
-    device that runs and by the Meta kernel while tracing, with ValueError / TypeError as
-    here. The batch-id range is checked by the kernels as they read the ids, so no call waits
-    for the device.
+    Everything else (shapes, dtypes, devices, sizes >= 1, blend value, and the values:
+    batch-id range, finite means and covs, opacities in [0, 1]) is checked once, in C++
+    (``ops/csrc/rasterize_bev_gaussians_checks.h``), by the kernel of the device that runs
+    and by the Meta kernel while tracing (shapes and dtypes only), with ValueError /
+    TypeError as here. The values are checked by the kernels as they read them (on CUDA in
+    the binning's preprocessing, reported with the one read-back the binning makes anyway),
+    so no check here waits for the device.
     """
     for name, t in (('means', means), ('covs', covs), ('features', features),
                     ('opacities', opacities), ('batch_ids', batch_ids)):
@@ -70,8 +72,28 @@ def rasterize_bev_gaussians(means: Tensor, covs: Tensor, features: Tensor, opaci
 
         :math:`i` reaches only pixels with :math:`|p - \mu_i|_\infty \le
         \lceil 3\sqrt{\lambda_{\max}(\Sigma_i)}\rceil` and is skipped where
-        :math:`\alpha_i < 1/255`. A Gaussian with a non-finite input or a covariance that is
-        not positive definite contributes nothing (and gets zero gradient).
+        :math:`o_i g_i(p) < 1/255` (or is NaN: a power that overflows far from a very thin
+        Gaussian). A Gaussian whose covariance is not positive definite in the inputs' dtype
+        (:math:`s_{xx} \le 0`, :math:`s_{yy} \le 0`, or the determinant or an entry of the
+        conic not positive / not finite: in float32 variances beyond about 1e19 px^2 or a
+        determinant near the underflow) contributes nothing and gets zero gradient; so does
+        one with :math:`o_i = 0`.
+
+    .. note::
+        **Input contract.** ``means`` and ``covs`` must be finite and ``opacities`` in
+        [0, 1] (0 and 1 included; NaN is not in it); ``batch_ids`` in ``[0, batch_size)``.
+        Otherwise the call raises ``ValueError`` naming the tensor, the first offending
+        Gaussian and its value (``opacities must lie in [0, 1], got opacities[5] = 1.5``),
+        forward and backward, on every device: there is no meaningful footprint for a NaN
+        mean, and silently dropping or clamping would hide the bug upstream. ``features``
+        may hold NaN / Inf: like in any linear op they propagate, into exactly the pixels
+        where that Gaussian is composited (and from there into gradients). A non-finite
+        incoming gradient propagates into the input gradients (so AMP loss scalers see the
+        overflow); it is never an error.
+
+    .. note::
+        **Autocast.** Inside ``torch.autocast`` (CPU or CUDA) float16 / bfloat16 inputs are
+        cast to float32 and the result is float32; float64 inputs are left alone.
 
     .. note::
         **Blending.** ``"alpha"`` composites each sample's Gaussians front to back in order
@@ -95,15 +117,19 @@ def rasterize_bev_gaussians(means: Tensor, covs: Tensor, features: Tensor, opaci
         means (Tensor[N, 2]): Gaussian centres (x = column, y = row), BEV pixels.
         covs (Tensor[N, 3]): covariances ``(s_xx, s_xy, s_yy)``, pixel^2, used as given.
         features (Tensor[N, C]): per-Gaussian features, any ``C >= 1``.
-        opacities (Tensor[N]): opacities in [0, 1].
+        opacities (Tensor[N]): opacities in [0, 1] (outside: an error, never clamped).
         batch_ids (Tensor[N], int64): sample of each Gaussian, in ``[0, batch_size)``.
         batch_size (int): number of output samples B.
         height (int): grid rows H. width (int): grid columns W.
         blend (str): ``"alpha"`` (default) or ``"sum"``.
 
     Returns:
-        Tensor[B, C, H, W] of the inputs' dtype (float32 or float64) on their device. Samples
-        without Gaussians are zeros.
+        Tensor[B, C, H, W] of the inputs' dtype (float32 or float64; float32 under autocast)
+        on their device. Samples without Gaussians are zeros.
+
+    Raises:
+        ValueError: a shape, size, blend or value outside the contract above (the message
+            names the argument). TypeError: a wrong dtype.
 
     Example:
         >>> bev = rasterize_bev_gaussians(means, covs, feats, opac, batch_ids, 2, 200, 200)

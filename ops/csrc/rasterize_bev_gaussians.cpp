@@ -5,6 +5,8 @@
 //   cpu/rasterize_bev_gaussians_backward.cpp     -> CPU (backward)
 //   cuda/rasterize_bev_gaussians_binding.cpp     -> CUDA (thin torch side of the .cu kernels)
 //   autograd/rasterize_bev_gaussians_autograd.cpp -> Autograd (written once for all devices)
+//   autocast/rasterize_bev_gaussians_autocast.cpp -> AutocastCPU, AutocastCUDA (float32 inside
+//                                                   torch.autocast)
 //   meta/rasterize_bev_gaussians_meta.cpp        -> Meta (shapes for fake tensors)
 //
 // The forward returns, besides the BEV image, two per-pixel buffers that the backward of the

@@ -23,6 +23,7 @@ from ops import _extension
 from ops.reference import rasterize_bev_gaussians_reference, reference_forward
 
 import cuda_emulation_build
+from op_test_utils import hostile_gaussians
 from test_rasterize_bev_gaussians import random_gaussians
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
@@ -318,3 +319,71 @@ def test_emulated_cuda_inf_grad_out_at_unreached_pixels_keeps_gradients_finite(e
     for g in gc:
         assert torch.isfinite(g).all()
     assert_grads_close(ge, gc, GRAD_RTOL[torch.float32])
+
+
+# ------------------------------------------------------------------------------------------
+# Hostile inputs and the value contract (docs/ops.md, "Input contract"), as on the CPU
+# (tests/ops/test_rasterize_fuzz.py).
+
+
+@pytest.mark.parametrize('dtype', [torch.float32, torch.float64], ids=['f32', 'f64'])
+@pytest.mark.parametrize('blend', ['alpha', 'sum'])
+def test_emulated_cuda_hostile_inputs_match_cpu_kernel(emulated, blend, dtype):
+    # 2 x 64 small cases: degenerate / huge / tiny covariances, means far off the grid, on
+    # pixel centres and edges, opacities 0 and 1, duplicates, empty samples. The CUDA
+    # binning (tile rectangles clamped in double) must reach exactly the CPU kernel's pixels.
+    gen = torch.Generator().manual_seed(7)
+    for height, width in ((13, 20), (17, 5)):
+        *inputs, condition = hostile_gaussians(gen, 64, height, width, 3, dtype)
+        emu, cpu = forward_both(emulated, inputs, 64, height, width, blend)
+        assert_forward_identical(emu, cpu)
+        assert torch.isfinite(emu[0]).all() and (emu[2] > 0).sum() > 100
+        cot = torch.randn(emu[0].shape, generator=gen, dtype=torch.float64).to(dtype)
+        ge, gc = backward_both(emulated, inputs, emu, cpu, cot, 64, height, width, blend)
+        for g in ge:
+            assert torch.isfinite(g).all()
+        # Mean / covariance / opacity gradients of ill-conditioned covariances are rounding
+        # (the CUDA backward sums in T with atomics, the CPU kernel in double); below the
+        # condition limit their relative error is still up to eps * condition, so the
+        # tolerances are test_rasterize_fuzz.py's, not GRAD_RTOL.
+        well = condition <= (1e3 if dtype == torch.float32 else 1e6)
+        rtol = 1e-3 if dtype == torch.float32 else 1e-8
+        assert_grads_close([g[well] for g in ge], [g[well] for g in gc], rtol)
+        assert_grads_close(ge[2:3], gc[2:3], GRAD_RTOL[dtype], 'features')
+
+
+def test_emulated_cuda_value_contract_errors_match_the_cpu_kernel(emulated):
+    # The first offending Gaussian (lowest index, then batch id / means / covs / opacity) is
+    # reported by both backends, with the same message; a later bad one is not.
+    base = list(random_gaussians(12, 2, 8, 8, batch=2, dtype=torch.float32, seed=8))
+    opacity = r'opacities must lie in \[0, 1\], got opacities\[6\] = '
+    cases = [(0, 'means', (5, 1), math.nan, r'means must be finite, got means\[5\] = '
+                                            r'\([-0-9.e+]+, nan\)'),
+             (1, 'covs', (4, 2), -math.inf, r'covs must be finite, got covs\[4\] = '
+                                            r'\([-0-9.e+]+, [-0-9.e+]+, -inf\)'),
+             (3, 'opacities', 6, 1.5, opacity + '1.5'),
+             (3, 'opacities', 6, math.nan, opacity + 'nan'),
+             (3, 'opacities', 6, -1e-3, opacity + '-0.001')]
+    for k, name, where, value, message in cases:
+        inputs = [t.clone() for t in base]
+        inputs[k][where] = value
+        inputs[0][9, 0] = math.inf    # later bad Gaussians: not reported
+        inputs[4][10] = 7
+        for ops, backend in ((emulated, 'CUDA emulation'), (CPU, 'CPU')):
+            with pytest.raises(ValueError, match=rf'forward \({backend}\): {message}'):
+                ops.rasterize_bev_gaussians_forward(*inputs, 2, 8, 8, 'alpha')
+    # A bad batch id before a bad value wins, as in the CPU kernel.
+    inputs = [t.clone() for t in base]
+    inputs[4][2], inputs[3][3] = -1, 2.0
+    with pytest.raises(ValueError, match=r'batch_ids\[2\] = -1'):
+        emulated.rasterize_bev_gaussians_forward(*inputs, 2, 8, 8, 'sum')
+    # The backward rebuilds its binning from the inputs, so it checks them too.
+    good = [t.clone() for t in base]
+    out, final_t, n_contrib, _ = emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8, 'alpha')
+    good[3][0] = 1.0 + 1e-6
+    with pytest.raises(ValueError, match=r'backward \(CUDA emulation\): opacities must lie in'):
+        emulated.rasterize_bev_gaussians_backward(torch.ones_like(out), *good, final_t,
+                                                  n_contrib, 2, 8, 8, 'alpha', None)
+    # Exactly 0 and 1 are valid.
+    good[3][0], good[3][1] = 1.0, 0.0
+    emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8, 'alpha')

@@ -150,6 +150,34 @@ def test_autograd_outputs_and_double_backward_rejected():
         torch.autograd.grad(grads[2].sum(), leaves[2])
 
 
+@pytest.mark.parametrize('low', [torch.bfloat16, torch.float16], ids=['bf16', 'f16'])
+def test_autocast_runs_the_op_in_float32(low):
+    # Under autocast, matmuls / convs hand the op low-precision tensors next to float32 ones;
+    # the Autocast kernel casts them up (differentiably), runs in float32, returns float32.
+    # (torch 2.1's CPU autocast runs in bfloat16 only; float16 inputs are cast up there too.)
+    for key in ('AutocastCPU', 'AutocastCUDA'):
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(
+            'gaussian_lss::rasterize_bev_gaussians_forward', key)
+    m, c, f, o, b = random_gaussians(40, 4, 16, 16, dtype=torch.float32, seed=9)
+    o[:5] = 1.0  # a bfloat16 sigmoid rounds to exactly 1.0: valid
+    f_low = f.to(low).requires_grad_()
+    m_leaf = m.clone().requires_grad_()
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        out = rasterize_bev_gaussians(m_leaf, c, f_low, o, b, 1, 16, 16)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, rasterize_bev_gaussians(m, c, f_low.float().detach(), o, b,
+                                                            1, 16, 16), rtol=0, atol=0)
+    g_f, g_m = torch.autograd.grad(out.square().sum(), (f_low, m_leaf))
+    assert g_f.dtype == low and g_m.dtype == torch.float32
+    assert torch.isfinite(g_f.float()).all() and g_f.float().abs().sum() > 0
+    # float64 is left alone (autocast never casts it); a float64 / low mix stays an error.
+    md, cd, fd, od = (t.double() for t in (m, c, f, o))
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        assert rasterize_bev_gaussians(md, cd, fd, od, b, 1, 16, 16).dtype == torch.float64
+        with pytest.raises(TypeError, match='must have the dtype of features'):
+            rasterize_bev_gaussians(md, cd, fd.to(low), od, b, 1, 16, 16)
+
+
 # ------------------------------------------------------------------------------------------
 # Forward against the reference
 

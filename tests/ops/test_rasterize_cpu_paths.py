@@ -248,6 +248,18 @@ for dtype, C in ((torch.float32, 1), (torch.float32, 17), (torch.float32, 40),
         grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 2, 35, 37, blend,
                                                     state)
         results.append([out, t, n, *grads])
+# Hostile inputs (op_test_utils.hostile_gaussians: extreme and degenerate covariances, means
+# far off the grid, opacities 0 / 1, duplicates): the same bits on every variant too.
+from op_test_utils import hostile_gaussians
+gen = torch.Generator().manual_seed(5)
+for dtype in (torch.float32, torch.float64):
+    m, c, f, o, b, _ = hostile_gaussians(gen, 64, 19, 21, 17, dtype)
+    for blend in ('alpha', 'sum'):
+        out, t, n, state = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 64, 19, 21, blend)
+        cot = torch.randn(out.shape, generator=gen, dtype=torch.float64).to(dtype)
+        grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 64, 19, 21, blend,
+                                                    state)
+        results.append([out, t, n, *grads])
 torch.save(results, sys.argv[1])
 """
 
