@@ -150,6 +150,34 @@ def test_autograd_outputs_and_double_backward_rejected():
         torch.autograd.grad(grads[2].sum(), leaves[2])
 
 
+@pytest.mark.parametrize('low', [torch.bfloat16, torch.float16], ids=['bf16', 'f16'])
+def test_autocast_runs_the_op_in_float32(low):
+    # Under autocast, matmuls / convs hand the op low-precision tensors next to float32 ones;
+    # the Autocast kernel casts them up (differentiably), runs in float32, returns float32.
+    # (torch 2.1's CPU autocast runs in bfloat16 only; float16 inputs are cast up there too.)
+    for key in ('AutocastCPU', 'AutocastCUDA'):
+        assert torch._C._dispatch_has_kernel_for_dispatch_key(
+            'gaussian_lss::rasterize_bev_gaussians_forward', key)
+    m, c, f, o, b = random_gaussians(40, 4, 16, 16, dtype=torch.float32, seed=9)
+    o[:5] = 1.0  # a bfloat16 sigmoid rounds to exactly 1.0: valid
+    f_low = f.to(low).requires_grad_()
+    m_leaf = m.clone().requires_grad_()
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        out = rasterize_bev_gaussians(m_leaf, c, f_low, o, b, 1, 16, 16)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, rasterize_bev_gaussians(m, c, f_low.float().detach(), o, b,
+                                                            1, 16, 16), rtol=0, atol=0)
+    g_f, g_m = torch.autograd.grad(out.square().sum(), (f_low, m_leaf))
+    assert g_f.dtype == low and g_m.dtype == torch.float32
+    assert torch.isfinite(g_f.float()).all() and g_f.float().abs().sum() > 0
+    # float64 is left alone (autocast never casts it); a float64 / low mix stays an error.
+    md, cd, fd, od = (t.double() for t in (m, c, f, o))
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        assert rasterize_bev_gaussians(md, cd, fd, od, b, 1, 16, 16).dtype == torch.float64
+        with pytest.raises(TypeError, match='must have the dtype of features'):
+            rasterize_bev_gaussians(md, cd, fd.to(low), od, b, 1, 16, 16)
+
+
 # ------------------------------------------------------------------------------------------
 # Forward against the reference
 
@@ -260,9 +288,11 @@ def test_invalid_gaussians_contribute_nothing(device, blend):
     bad_c[0] = torch.tensor([1.0, 2.0, 1.0])            # det < 0
     bad_c[1] = torch.tensor([-1.0, 0.0, 2.0])           # s_xx < 0
     bad_c[2] = torch.tensor([1.0, 1.0, 1.0])            # det = 0
-    bad_c[3, 1] = float('inf')
-    bad_m[4, 0] = float('nan')
-    bad_o[5] = float('nan')
+    # Positive definite, but not in float64: det overflows, a conic entry overflows.
+    bad_c[3] = torch.tensor([1e200, 0.0, 1e200], dtype=torch.float64)
+    bad_c[4] = torch.tensor([1.0, 0.0, 1e-310], dtype=torch.float64)
+    bad_o[5] = 0.0                                       # opacity 0 (valid, draws nothing)
+    # NaN / Inf means and covs are errors (test_rasterize_fuzz.py).
     bad_f = torch.randn(6, 4, dtype=torch.float64)
     mm, cc, ff = torch.cat([bad_m, m]), torch.cat([bad_c, c]), torch.cat([bad_f, f])
     oo, bb = torch.cat([bad_o, o]), torch.cat([torch.zeros(6, dtype=torch.int64), b])
@@ -341,7 +371,8 @@ def _gradcheck_inputs(device):
     # footprint, 1/255 and stop decision boundaries (a measure-zero set).
     m, c, f, o, b = random_gaussians(6, 2, 10, 12, seed=11, var_range=(0.5, 3.0))
     m = m.clamp(1.0, 9.0)
-    o = torch.tensor([0.3, 0.45, 0.6, 0.75, 0.9, 1.0], dtype=torch.float64)
+    # 0.9995, not 1: gradcheck's finite differences step o by 1e-6 and must stay in [0, 1].
+    o = torch.tensor([0.3, 0.45, 0.6, 0.75, 0.9, 0.9995], dtype=torch.float64)
     return [t.to(device).requires_grad_(i < 4) for i, t in enumerate((m, c, f, o, b))]
 
 
