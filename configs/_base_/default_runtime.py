@@ -14,7 +14,14 @@ default_hooks = dict(
     visualization=dict(type='Det3DVisualizationHook'),
     # NuScenesMetric's jsonfile_prefix, when unset, becomes <work_dir>/results (the plugin's
     # hook): the submission follows --work-dir under any runner, mmdet3d's and mim's included
-    results_dir=dict(type='GaussianLSSResultsDirHook'))
+    results_dir=dict(type='GaussianLSSResultsDirHook'),
+    # a NaN/Inf loss stops the run before its step reaches the weights, naming the iteration
+    # and the loss terms; skip such steps instead with
+    # --cfg-options default_hooks.non_finite_loss.skip_step=True (docs/reliability.md)
+    non_finite_loss=dict(type='GaussianLSSNonFiniteLossHook', skip_step=False),
+    # per epoch, the training samples that the dataset's skip_bad_samples left out (nothing
+    # while it is off, the default)
+    skipped_samples=dict(type='GaussianLSSSkippedSamplesHook'))
 
 env_cfg = dict(
     cudnn_benchmark=False,

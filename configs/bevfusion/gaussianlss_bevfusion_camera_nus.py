@@ -42,6 +42,11 @@ model = dict(
         bev_range=bev_range, bev_scales=(180, ),     # 0.6 m cells, the head's 180 x 180
         bev_layout='xy'),                            # rows along x, as TransFusionHead's targets
     pts_backbone=dict(in_channels=bev_channels))
-# the devkit submission under the run's work dir (upstream's NuScenesMetric has no prefix: a
-# temporary folder), as in this project's other detection configs
-default_hooks = dict(results_dir=dict(type='GaussianLSSResultsDirHook'))
+# As in this project's other detection configs: the devkit submission under the run's work
+# dir (upstream's NuScenesMetric has no prefix: a temporary folder), a NaN/Inf loss stopping
+# the run with its terms (docs/reliability.md), and the metric that reports NDS 0 instead of
+# crashing when no box is predicted.
+default_hooks = dict(results_dir=dict(type='GaussianLSSResultsDirHook'),
+                     non_finite_loss=dict(type='GaussianLSSNonFiniteLossHook', skip_step=False))
+val_evaluator = dict(type='GaussianLSSNuScenesMetric')
+test_evaluator = val_evaluator

@@ -74,6 +74,8 @@ def _dataset(root, pipeline, **kwargs):
     from projects.GaussianLSS.gaussianlss.datasets import GaussianLSSNuScenesDataset
 
     prefix = dict(pts='', sweeps='', img='', **{c: '' for c in CAMS})
+    # the keyframe's info file is mmdet3d's own (no visibility/category_name/map_location)
+    kwargs.setdefault('require_gaussianlss_keys', False)
     return GaussianLSSNuScenesDataset(data_root=str(root),
                                       ann_file='n015-2018-07-24-11-22-45+0800.pkl',
                                       pipeline=pipeline, data_prefix=prefix, **kwargs)

@@ -252,7 +252,7 @@ def test_detection_configs(path):
     model = MODELS.build(cfg.model)
     evaluators = cfg.test_evaluator if isinstance(cfg.test_evaluator, list) \
         else [cfg.test_evaluator]
-    nus = [e for e in evaluators if e['type'] == 'NuScenesMetric']
+    nus = [e for e in evaluators if e['type'] == 'GaussianLSSNuScenesMetric']
     assert len(nus) == 1
     # unset: GaussianLSSResultsDirHook puts the submission in the run's work dir
     assert nus[0]['jsonfile_prefix'] is None

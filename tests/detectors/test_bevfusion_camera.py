@@ -178,11 +178,16 @@ def test_config_is_bevfusions_with_the_camera_branch_only(mmdet3d_root_env):
     assert {k: v for k, v in m.pts_backbone.items() if k != 'in_channels'} == \
         {k: v for k, v in base.model.pts_backbone.items() if k != 'in_channels'}
     for key in ('train_dataloader', 'val_dataloader', 'test_dataloader', 'optim_wrapper',
-                'param_scheduler', 'train_cfg', 'val_evaluator'):
+                'param_scheduler', 'train_cfg'):
         assert cfg[key] == base[key], key
-    # upstream's hooks plus ours that puts the submission under the work dir
-    assert cfg.default_hooks == dict(base.default_hooks,
-                                     results_dir=dict(type='GaussianLSSResultsDirHook'))
+    # upstream's metric in the subclass that survives an empty submission
+    for key in ('val_evaluator', 'test_evaluator'):
+        assert cfg[key] == dict(base[key], type='GaussianLSSNuScenesMetric'), key
+    # upstream's hooks plus ours that put the submission under the work dir and stop on a
+    # non-finite loss
+    assert cfg.default_hooks == dict(
+        base.default_hooks, results_dir=dict(type='GaussianLSSResultsDirHook'),
+        non_finite_loss=dict(type='GaussianLSSNonFiniteLossHook', skip_step=False))
     vt = m.view_transform
     assert vt.type == 'GaussianLSSTransform' and vt.bev_layout == 'xy'
     assert tuple(vt.bev_range) == (-54.0, -54.0, 54.0, 54.0) and tuple(vt.bev_scales) == (180, )

@@ -199,7 +199,7 @@ def test_query_detection_configs(path):
         'car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle', 'motorcycle',
         'pedestrian', 'traffic_cone', 'barrier']
     ev = cfg.test_evaluator
-    assert ev['type'] == 'NuScenesMetric'
+    assert ev['type'] == 'GaussianLSSNuScenesMetric'
     assert ev['jsonfile_prefix'] is None  # GaussianLSSResultsDirHook fills it
     assert ev['ann_file'] == cfg.test_dataloader.dataset.data_root + \
         cfg.test_dataloader.dataset.ann_file

@@ -1,8 +1,10 @@
 # nuScenes camera-only 3D detection data (BEVDet-style): six cameras at 256x704, the ten
 # detection classes with velocity, BEV +-51.2 m, evaluation with mmdet3d's NuScenesMetric
 # (devkit NDS/mAP; v1.0-trainval -> 'val', v1.0-mini -> 'mini_val', chosen by the info
-# files' metainfo version). The ten classes are in mmdet3d's order; the CenterHead tasks of
-# the model config follow it. Dataset, data root, cameras and loaders: nuscenes.py.
+# files' metainfo version) in the plugin's GaussianLSSNuScenesMetric, which reports NDS 0
+# instead of crashing when no box is predicted. The ten classes are in mmdet3d's order; the
+# CenterHead tasks of the model config follow it. Dataset, data root, cameras and loaders:
+# nuscenes.py.
 _base_ = './nuscenes.py'
 camera_order = _base_.camera_order
 class_names = ['car', 'truck', 'trailer', 'bus', 'construction_vehicle', 'bicycle',
@@ -46,8 +48,10 @@ test_dataloader = val_dataloader
 # <work_dir>/results when the loop starts, so results_nusc.json lands at
 # <work_dir>/results/pred_instances_3d/results_nusc.json under any runner (ours, mmdet3d's
 # tools/test.py, mim). A prefix set explicitly (config, --cfg-options) is kept.
+# GaussianLSSNuScenesMetric: mmdet3d's NuScenesMetric that reports NDS 0 / mAP 0 with a
+# warning when no box was predicted (the devkit itself stops on an empty submission)
 val_evaluator = dict(
-    type='NuScenesMetric', data_root=_base_.data_root,
+    type='GaussianLSSNuScenesMetric', data_root=_base_.data_root,
     ann_file=_base_.data_root + 'nuscenes_infos_val.pkl', metric='bbox', jsonfile_prefix=None,
     backend_args=_base_.backend_args,
     # the submission's meta block (the devkit's required fields): camera only

@@ -1,11 +1,14 @@
 """Training-loop pieces of the plugin: mmengine hooks and weight initializers."""
 from .checkpoint_match_hook import GaussianLSSCheckpointMatchHook  # noqa: F401
+from .non_finite_loss_hook import GaussianLSSNonFiniteLossHook  # noqa: F401
 from .pretrained_init import GaussianLSSPretrainedInit  # noqa: F401
 from .results_dir_hook import GaussianLSSResultsDirHook  # noqa: F401
 from .retained_gaussians_hook import (GaussianLSSRetainedGaussiansHook,  # noqa: F401
                                       find_view_transform)
 from .show_results_hook import GaussianLSSShowResultsHook  # noqa: F401
+from .skipped_samples_hook import GaussianLSSSkippedSamplesHook  # noqa: F401
 
-__all__ = ['GaussianLSSCheckpointMatchHook', 'GaussianLSSPretrainedInit',
-           'GaussianLSSResultsDirHook', 'GaussianLSSRetainedGaussiansHook', 'GaussianLSSShowResultsHook',
-           'find_view_transform']
+__all__ = ['GaussianLSSCheckpointMatchHook', 'GaussianLSSNonFiniteLossHook',
+           'GaussianLSSPretrainedInit', 'GaussianLSSResultsDirHook',
+           'GaussianLSSRetainedGaussiansHook', 'GaussianLSSShowResultsHook',
+           'GaussianLSSSkippedSamplesHook', 'find_view_transform']

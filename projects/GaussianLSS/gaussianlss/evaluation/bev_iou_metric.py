@@ -186,6 +186,14 @@ class BEVIoUMetric(BaseMetric):
     def compute_metrics(self, results: list) -> dict[str, float]:
         """Sum the counts over the split and turn them into IoUs."""
         totals: dict[str, np.ndarray] = {}
+        if not results and self.classes is not None:
+            # no sample at all (empty split or indices): IoU 0 under the usual keys, so that
+            # a run's checkpoint rule (save_best) and its log keep working, with a warning
+            MMLogger.get_current_instance().warning(
+                'BEVIoUMetric: no sample was evaluated (empty dataset or indices); reporting '
+                f'IoU 0 for {list(self.classes)}')
+            totals = {name: np.zeros((1 + len(self.distances), len(self.thresholds), 3),
+                                     np.int64) for name in self.classes}
         for counts in results:
             for name, c in counts.items():
                 totals[name] = totals[name] + c if name in totals else c.copy()

@@ -84,7 +84,14 @@ class _MapGeometry:
         if not path.is_file():
             raise FileNotFoundError(f'map expansion file not found: {path}; '
                                     + _DOWNLOAD_HINT.format(root=data_root))
-        self.nusc_map = NuScenesMap(dataroot=str(data_root), map_name=location)
+        try:
+            self.nusc_map = NuScenesMap(dataroot=str(data_root), map_name=location)
+        except (ValueError, KeyError, TypeError) as err:
+            # the devkit's json.load / record lookups fail without naming the file
+            # (JSONDecodeError is a ValueError)
+            raise ValueError(f'map expansion file {path} cannot be read ({type(err).__name__}: '
+                             f'{err}): it is corrupt or truncated, or not a map-expansion '
+                             'v1.3 file; ' + _DOWNLOAD_HINT.format(root=data_root)) from err
         # layer -> (list of geometries, (R, 4) bboxes x_min, y_min, x_max, y_max,
         #           (R,) bool shapely validity of each geometry)
         self.layers: dict[str, tuple[list, np.ndarray, np.ndarray]] = {}
