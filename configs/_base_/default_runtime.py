@@ -10,6 +10,14 @@ default_hooks = dict(
     logger=dict(type='LoggerHook', interval=50),
     param_scheduler=dict(type='ParamSchedulerHook'),
     checkpoint=dict(type='CheckpointHook', interval=1, max_keep_ckpts=3),
+    # iter_<N>.pth every 1000 iterations (about a quarter of a nuScenes epoch at batch 8),
+    # the last 2 kept, beside the epoch checkpoints: a crash costs at most 1000 iterations
+    # (tools/train.py --resume takes the newest of either kind; docs/reliability.md).
+    # Off: interval=-1 (mmengine does not take None for a hook it does not define).
+    iter_checkpoint=dict(type='GaussianLSSIterCheckpointHook', interval=1000, max_keep_ckpts=2),
+    # Python/numpy/torch seeded from (seed, iteration) before every training iteration: the
+    # main process's draws (GridMask, dropout) repeat exactly after a resume
+    train_seed=dict(type='GaussianLSSIterSeedHook'),
     sampler_seed=dict(type='DistSamplerSeedHook'),
     visualization=dict(type='Det3DVisualizationHook'),
     # NuScenesMetric's jsonfile_prefix, when unset, becomes <work_dir>/results (the plugin's
@@ -19,7 +27,10 @@ default_hooks = dict(
 env_cfg = dict(
     cudnn_benchmark=False,
     mp_cfg=dict(mp_start_method='fork', opencv_num_threads=0),
-    dist_cfg=dict(backend='nccl'))
+    # timeout (s): how long a rank waits in a collective for a peer that hangs before it
+    # stops with an error (a peer that dies is stopped by torchrun within seconds); longer
+    # than the longest wait of a healthy run (rank 0's nuScenes evaluation)
+    dist_cfg=dict(backend='nccl', timeout=1800))
 
 log_processor = dict(type='LogProcessor', window_size=50, by_epoch=True)
 log_level = 'INFO'

@@ -14,5 +14,6 @@ _base_ = [
 model = dict(view_transform=dict(bev_scales=(200, )), bev_decoder=dict(flip_rows=True))
 default_hooks = dict(
     checkpoint=dict(by_epoch=False, interval={{_base_.val_interval}}, max_keep_ckpts=3,
-                    save_best='vehicle/iou_max', rule='greater'))
+                    save_best='vehicle/iou_max', rule='greater'),
+    iter_checkpoint=dict(interval=-1))  # off: the checkpoint hook above is the iteration one
 log_processor = dict(by_epoch=False)

@@ -12,7 +12,10 @@ train_dataloader = dict(
     batch_size=4,  # x 2 GPUs = the paper's batch 8
     num_workers=4,
     persistent_workers=True,
-    sampler=dict(type='DefaultSampler', shuffle=True),
+    # DefaultSampler whose indices carry per-sample seeds (seed, epoch, index): the
+    # augmentation does not depend on the worker processes, and a resumed run repeats it
+    # exactly (docs/reliability.md)
+    sampler=dict(type='GaussianLSSSeededSampler', shuffle=True),
     dataset=dict(
         type=dataset_type, data_root=data_root, ann_file='nuscenes_infos_train.pkl',
         test_mode=False, filter_empty_gt=False,  # samples without boxes are valid samples

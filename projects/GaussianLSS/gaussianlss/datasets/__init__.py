@@ -1,9 +1,11 @@
 """nuScenes data layer: info conversion, the dataset class and the pipeline transforms.
 
-Importing this package registers ``GaussianLSSNuScenesDataset`` (``DATASETS``) and the
-transforms of :mod:`.transforms` (``TRANSFORMS``) in mmdet3d's registries.
+Importing this package registers ``GaussianLSSNuScenesDataset`` (``DATASETS``), the
+per-sample-seeded ``GaussianLSSSeededSampler`` (``DATA_SAMPLERS``) and the transforms of
+:mod:`.transforms` (``TRANSFORMS``) in mmdet3d's registries.
 """
 from .nuscenes_dataset import GaussianLSSNuScenesDataset
+from .seeded_samples import GaussianLSSSeededSampler, SeededSamplesMixin
 from .transforms import (GaussianLSSBEVAug, GaussianLSSBEVTargets, GaussianLSSImageAug,
                          GaussianLSSMapLayers, LoadGaussianLSSAnnotations3D,
                          LoadGaussianLSSMultiViewImages, PackGaussianLSSInputs)
@@ -12,4 +14,5 @@ __all__ = [
     'GaussianLSSNuScenesDataset', 'LoadGaussianLSSMultiViewImages',
     'LoadGaussianLSSAnnotations3D', 'GaussianLSSImageAug', 'GaussianLSSBEVAug',
     'GaussianLSSBEVTargets', 'GaussianLSSMapLayers', 'PackGaussianLSSInputs',
+    'GaussianLSSSeededSampler', 'SeededSamplesMixin',
 ]

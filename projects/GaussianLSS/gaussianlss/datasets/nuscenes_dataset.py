@@ -6,6 +6,7 @@ from mmdet3d.datasets import NuScenesDataset
 from mmdet3d.registry import DATASETS
 
 from .nuscenes_converter import NUSCENES_CAMERAS
+from .seeded_samples import SeededSamplesMixin
 
 __all__ = ['GaussianLSSNuScenesDataset']
 
@@ -14,7 +15,7 @@ _DEFAULT_PREFIX = dict(pts='samples/LIDAR_TOP', sweeps='sweeps/LIDAR_TOP', img='
 
 
 @DATASETS.register_module()
-class GaussianLSSNuScenesDataset(NuScenesDataset):
+class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
     """``NuScenesDataset`` that feeds the BEV-target stages.
 
     What it changes:
@@ -36,6 +37,8 @@ class GaussianLSSNuScenesDataset(NuScenesDataset):
       class default 'v1.0-trainval' instead, so ``NuScenesMetric`` (which picks the devkit
       split from it: 'v1.0-mini' -> mini_val, 'v1.0-trainval' -> val) would look for
       v1.0-trainval tables in a v1.0-mini (or synthetic) dataset.
+    * An index from ``GaussianLSSSeededSampler`` seeds the sample's random augmentation
+      (``SeededSamplesMixin``, datasets/seeded_samples.py), for exact resumes.
 
     Args:
         keep_empty_boxes: keep boxes without points (see above).

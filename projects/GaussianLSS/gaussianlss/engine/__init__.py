@@ -1,11 +1,15 @@
-"""Training-loop pieces of the plugin: mmengine hooks and weight initializers."""
+"""Training-loop pieces of the plugin: mmengine hooks, the exact-resume train loop and weight
+initializers."""
 from .checkpoint_match_hook import GaussianLSSCheckpointMatchHook  # noqa: F401
+from .exact_resume import (GaussianLSSEpochBasedTrainLoop,  # noqa: F401
+                           GaussianLSSIterCheckpointHook, GaussianLSSIterSeedHook)
 from .pretrained_init import GaussianLSSPretrainedInit  # noqa: F401
 from .results_dir_hook import GaussianLSSResultsDirHook  # noqa: F401
 from .retained_gaussians_hook import (GaussianLSSRetainedGaussiansHook,  # noqa: F401
                                       find_view_transform)
 from .show_results_hook import GaussianLSSShowResultsHook  # noqa: F401
 
-__all__ = ['GaussianLSSCheckpointMatchHook', 'GaussianLSSPretrainedInit',
+__all__ = ['GaussianLSSCheckpointMatchHook', 'GaussianLSSEpochBasedTrainLoop',
+           'GaussianLSSIterCheckpointHook', 'GaussianLSSIterSeedHook', 'GaussianLSSPretrainedInit',
            'GaussianLSSResultsDirHook', 'GaussianLSSRetainedGaussiansHook', 'GaussianLSSShowResultsHook',
            'find_view_transform']
