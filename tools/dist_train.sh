@@ -10,6 +10,12 @@
 # (.venv/bin/python of the repository, else python), TRAIN_PY (tools/train.py; another script
 # with train.py's command line, e.g. a wrapper that also records something per rank),
 # TORCHRUN_ARGS (extra torchrun options).
+#
+# When a process fails (an error, or killed), torchrun stops the others within seconds and
+# prints which rank failed first ("Root Cause"); a process that hangs instead is stopped by
+# the collective timeout of the others (env_cfg.dist_cfg.timeout, 1800 s in
+# configs/_base_/default_runtime.py). This script then names the exit status and how to go
+# on from the last checkpoint (docs/reliability.md, "A rank dies in distributed training").
 set -euo pipefail
 if [[ $# -lt 2 ]]; then
   echo "usage: bash tools/dist_train.sh CONFIG NPROC [train.py args]" >&2
@@ -18,4 +24,12 @@ fi
 HERE="$(cd "$(dirname "$0")" && pwd)"
 # shellcheck source=tools/torchrun_common.sh
 source "$HERE/torchrun_common.sh"
-glss_torchrun dist_train.sh "$2" "${TRAIN_PY:-$HERE/train.py}" "$1" "${@:3}"
+status=0
+glss_torchrun dist_train.sh "$2" "${TRAIN_PY:-$HERE/train.py}" "$1" "${@:3}" || status=$?
+if [[ $status -ne 0 ]]; then
+  echo "dist_train.sh: training stopped: a process failed (torchrun exit status $status; the" \
+       "\"Root Cause\" above names the first rank that failed). Continue from the last" \
+       "checkpoint of the work dir on all $2 processes with:" \
+       "bash tools/dist_train.sh $* --resume" >&2
+fi
+exit $status

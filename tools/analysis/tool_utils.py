@@ -133,12 +133,15 @@ def setup_cpu_distributed(cfg) -> bool:
     with ``device_ids=[LOCAL_RANK]``; both fail without a GPU. Here the process group is
     initialised with gloo from torchrun's environment (``MASTER_ADDR``, ``MASTER_PORT``,
     ``RANK``, ``WORLD_SIZE``) before the Runner is built (the Runner then skips its own
-    initialisation), and the model wrapper gets ``device_ids=None`` (CPU DDP). With CUDA, or
-    another launcher, nothing changes.
+    initialisation), with ``env_cfg.dist_cfg.timeout`` (seconds) as its collective timeout,
+    and the model wrapper gets ``device_ids=None`` (CPU DDP). With CUDA, or another launcher,
+    nothing changes.
 
     Returns:
         True if it set up CPU distributed training.
     """
+    import datetime
+
     import torch
     import torch.distributed as dist
 
@@ -147,11 +150,16 @@ def setup_cpu_distributed(cfg) -> bool:
     if cfg.get('sync_bn', None):
         raise ValueError('--sync_bn needs CUDA devices (SyncBatchNorm has no CPU kernel); '
                          'this machine has none')
-    backend = cfg.get('env_cfg', {}).get('dist_cfg', {}).get('backend', 'gloo')
+    dist_cfg = cfg.get('env_cfg', {}).get('dist_cfg', {})
+    backend = dist_cfg.get('backend', 'gloo')
     if backend != 'gloo':
         backend = 'gloo'  # nccl needs GPUs; the config's choice is for GPU machines
+    # the collective timeout (seconds), as mmengine's init_dist reads it: how long a rank
+    # waits for a peer that hangs (docs/reliability.md)
+    timeout = dist_cfg.get('timeout', None)
+    kwargs = {} if timeout is None else dict(timeout=datetime.timedelta(seconds=timeout))
     if not dist.is_initialized():
-        dist.init_process_group(backend=backend)
+        dist.init_process_group(backend=backend, **kwargs)
     wrapper = dict(cfg.get('model_wrapper_cfg', None) or {})
     wrapper.setdefault('type', 'MMDistributedDataParallel')
     wrapper.setdefault('broadcast_buffers', False)

@@ -12,7 +12,9 @@ normalised images zero is the dataset's mean colour. Per batch:
 * the one mask multiplies every image of the batch (every sample, every camera, every
   channel), as the authors' ``x.view(-1, h, w) * mask``.
 
-Draws come from numpy's global generator, which mmengine seeds with ``randomness.seed``.
+Draws come from numpy's global generator, which ``GaussianLSSIterSeedHook`` (default runtime)
+seeds from ``randomness.seed`` and the iteration before every training iteration, so a resumed
+run draws the same masks (engine/exact_resume.py).
 Used as ``Det3DDataPreprocessor(batch_augments=[dict(type='GaussianLSSGridMask')])``: the
 preprocessor calls it after normalisation and only in training.
 """
