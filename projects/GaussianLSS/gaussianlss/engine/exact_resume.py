@@ -45,7 +45,7 @@ class GaussianLSSEpochBasedTrainLoop(EpochBasedTrainLoop):
     iteration ``CheckpointHook``) leaves ``iter - epoch * len(dataloader)`` batches of that
     epoch trained; the resumed epoch starts after them, with the batch indices the hooks would
     have seen. The sampler skips their indices (``skip_next`` of ``GaussianLSSSeededSampler``);
-    with another sampler the loop loads and drops those batches. After an epoch checkpoint,
+    with another sampler, or a custom batch sampler, the loop loads and drops those batches. After an epoch checkpoint,
     and without a resume, it is mmengine's loop.
 
     The number of iterations per epoch is kept in the message hub (so in every checkpoint);
@@ -81,11 +81,12 @@ class GaussianLSSEpochBasedTrainLoop(EpochBasedTrainLoop):
             print_log(f'Resuming epoch {self._epoch + 1} at its batch {start} of '
                       f'{len(self.dataloader)}', logger='current')
             sampler = getattr(self.dataloader.batch_sampler, 'sampler', self.dataloader.sampler)
-            if hasattr(sampler, 'skip_next'):
-                sampler.skip_next(start * self.dataloader.batch_size)
-            else:
+            batch_size = self.dataloader.batch_size  # None with a custom batch sampler
+            if hasattr(sampler, 'skip_next') and batch_size is not None:
+                sampler.skip_next(start * batch_size)
+            else:  # another sampler or batch sampler: load and drop the trained batches
                 batches = iter(self.dataloader)
-                for _ in range(start):  # another sampler: load and drop the trained batches
+                for _ in range(start):
                     next(batches)
         for idx, data_batch in enumerate(batches, start=start):
             self.run_iter(idx, data_batch)
