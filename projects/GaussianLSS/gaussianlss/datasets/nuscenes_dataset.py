@@ -11,6 +11,7 @@ from mmdet3d.registry import DATASETS
 from mmengine.logging import print_log
 
 from .nuscenes_converter import NUSCENES_CAMERAS
+from .seeded_samples import SeededSamplesMixin
 
 __all__ = ['GaussianLSSNuScenesDataset']
 
@@ -48,7 +49,7 @@ def with_context(err: BaseException, context: str) -> BaseException:
 
 
 @DATASETS.register_module()
-class GaussianLSSNuScenesDataset(NuScenesDataset):
+class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
     """``NuScenesDataset`` that feeds the BEV-target stages.
 
     What it changes:
@@ -70,6 +71,8 @@ class GaussianLSSNuScenesDataset(NuScenesDataset):
       class default 'v1.0-trainval' instead, so ``NuScenesMetric`` (which picks the devkit
       split from it: 'v1.0-mini' -> mini_val, 'v1.0-trainval' -> val) would look for
       v1.0-trainval tables in a v1.0-mini (or synthetic) dataset.
+    * An index from ``GaussianLSSSeededSampler`` seeds the sample's random augmentation
+      (``SeededSamplesMixin``, datasets/seeded_samples.py), for exact resumes.
 
     Checks of the info file at construction (each stops with the file, the key and the
     ``tools/create_data.py`` command that writes a correct one):
