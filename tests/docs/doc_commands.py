@@ -18,7 +18,11 @@ What each kind gets (``tests/docs/test_documented_commands.py``):
   ``--option`` they name exists in the tool's parser.
 - **run**: everything else runs, in the order of its block, in a fresh workspace (the
   repository's entries linked into a temporary folder, with its own ``data/`` and
-  ``work_dirs/``) on the tiny synthetic set, after the substitutions of :func:`prepare`.
+  ``work_dirs/``) on the tiny synthetic set, after the substitutions of
+  :func:`substitute_lengths`: the tiny preset, one epoch per training, two benchmark
+  iterations, ``epoch_N.pth`` read as ``epoch_1.pth``; ``pytest`` and ``tools/run_tests.sh``
+  only collect (the tests they select are this suite's). A ``work_dirs/<run>`` the block reads
+  but did not write comes from the documented command that writes it, run first.
 - an inline command that is neither marked nor a usage line must be one of the fenced
   commands (which are run or checked there).
 """
@@ -277,10 +281,9 @@ def substitute_lengths(script: str, args: list[str]) -> list[str]:
         args = args + ['--cfg-options', *ONE_EPOCH]
     elif script == 'tools/benchmark.py':
         args = _set_option(_set_option(args, '--iters', '2'), '--warmup', '1')
-    elif script == '-m pytest':
+    elif script in ('-m pytest', 'tools/run_tests.sh'):
+        # the tests they select are this suite's: here they only collect them
         args = args + ['--collect-only', '-q', '-p', 'no:cacheprovider']
-    elif script == 'tools/run_tests.sh':
-        args = args + ['tests/plugin', '-q', '-p', 'no:cacheprovider']
     return args
 
 
