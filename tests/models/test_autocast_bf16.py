@@ -49,10 +49,27 @@ def _model_and_batch(config: str, root: Path):
     return model, data
 
 
+def _cpu_runs_bfloat16_convolutions() -> str | None:
+    """None, or why this CPU cannot: torch 2.1 runs CPU bfloat16 convolutions through oneDNN,
+    which has bfloat16 kernels for AVX-512 (and AMX) only; an AVX2-only CPU (or
+    ``ONEDNN_MAX_CPU_ISA=AVX2``) fails with "could not create a primitive descriptor"."""
+    from mmengine.runner.amp import autocast
+
+    try:
+        with autocast(device_type='cpu', dtype=torch.bfloat16):
+            torch.nn.Conv2d(3, 4, 3)(torch.randn(1, 3, 8, 8))
+    except RuntimeError as err:
+        return f'this CPU has no bfloat16 convolution (oneDNN needs AVX-512): {err}'
+    return None
+
+
 @pytest.mark.parametrize('config,view_transform', MODELS_UNDER_TEST)
 def test_training_step_under_bfloat16_autocast(tiny_nuscenes_root, config, view_transform):
     from mmengine.runner.amp import autocast
 
+    reason = _cpu_runs_bfloat16_convolutions()
+    if reason:
+        pytest.skip(reason)
     model, data = _model_and_batch(config, tiny_nuscenes_root)
     vt = model.view_transform
     assert type(vt).__name__ == view_transform
