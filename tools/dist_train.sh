@@ -12,7 +12,8 @@
 # TORCHRUN_ARGS (extra torchrun options).
 #
 # When a process fails (an error, or killed), torchrun stops the others within seconds and
-# prints which rank failed first ("Root Cause"); a process that hangs instead is stopped by
+# lists the failed ranks with their exit codes (a peer that failed in a collective because of
+# the death can be listed too, even as "Root Cause"); a process that hangs instead is stopped by
 # the collective timeout of the others (env_cfg.dist_cfg.timeout, 1800 s in
 # configs/_base_/default_runtime.py). This script then names the exit status and how to go
 # on from the last checkpoint (docs/reliability.md, "A rank dies in distributed training").
@@ -28,7 +29,7 @@ status=0
 glss_torchrun dist_train.sh "$2" "${TRAIN_PY:-$HERE/train.py}" "$1" "${@:3}" || status=$?
 if [[ $status -ne 0 ]]; then
   echo "dist_train.sh: training stopped: a process failed (torchrun exit status $status; the" \
-       "\"Root Cause\" above names the first rank that failed). Continue from the last" \
+       "report above lists the failed ranks and their exit codes). Continue from the last" \
        "checkpoint of the work dir on all $2 processes with:" \
        "bash tools/dist_train.sh $* --resume" >&2
 fi

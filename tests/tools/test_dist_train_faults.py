@@ -4,8 +4,9 @@ training"): tools/dist_train.sh with two CPU processes (torchrun, gloo); rank 1 
 rank 0 goes on into the next iteration's gradient all-reduce, where it would wait for rank 1.
 
 The launcher must stop within ``STOP_BOUND_S`` of the death (torchrun checks its processes
-every 5 s and then stops the others) with a message that names the failed rank and how to go
-on, and ``--resume`` must then train both ranks to the end from ``epoch_1.pth``.
+every 5 s and then stops the others) with a report that lists the failed rank and a message
+that says how to go on, and ``--resume`` must then train both ranks to the end from
+``epoch_1.pth``.
 """
 from __future__ import annotations
 
@@ -54,9 +55,15 @@ def test_a_dead_rank_stops_the_run_and_resume_continues_with_both(tiny_nuscenes_
     died = re.search(r'rank 1 dies after iteration 3 at ([0-9.]+)', out)
     assert died, out[-3000:]
     assert ended - float(died.group(1)) < STOP_BOUND_S, out[-3000:]
-    # torchrun's report names the rank that failed first and its exit code
-    root_cause = out[out.index('Root Cause'):]
-    assert re.search(r'rank\s*:\s*1 ', root_cause) and 'exitcode  : 17' in root_cause, out[-3000:]
+    # torchrun's report lists the failed ranks with their exit codes: the dead rank 1 (17) and,
+    # when gloo saw the closed connection before torchrun looked, rank 0 too (it can then be the
+    # "Root Cause": whole-second timestamps, ties go to the lower rank)
+    report = out[out.index('ChildFailedError'):]
+    listed = r'rank\s*:\s*(\d+) \(local_rank: \d+\)\s*\n\s*exitcode\s*:\s*(-?\d+)'
+    failed = dict(re.findall(listed, report))
+    assert failed.get('1') == '17', out[-3000:]
+    if '0' in failed:
+        assert re.search(r'Connection (closed|reset) by peer|Broken pipe', out), out[-3000:]
     assert 'dist_train.sh: training stopped: a process failed' in out
     assert f'bash tools/dist_train.sh {cfg} 2 --work-dir {work}' in out and '--resume' in out
     assert (work / 'epoch_1.pth').is_file() and not (work / 'epoch_2.pth').exists()
