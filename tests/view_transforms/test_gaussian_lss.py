@@ -236,6 +236,34 @@ def test_opacity_threshold_drops_gaussians():
     assert m.last_aux.num_gaussians_retained == 0 and not out.any()
 
 
+@pytest.mark.parametrize('mid_channels', [16, None])
+def test_opacity_prior_sets_the_initial_opacity(mid_channels):
+    metas = make_metas(1, 2)
+    small = dict(SMALL, mid_channels=mid_channels, num_res_blocks=1 if mid_channels else 0)
+    x = torch.randn(1, 2, 4, 4, 8)
+    torch.manual_seed(0)
+    default = GaussianLSSTransform(4, 2, bev_scales=(40, ), **small)
+    default.init_weights()
+    torch.manual_seed(0)
+    m = GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_prior=0.1, **small)
+    m.init_weights()
+    m(x, metas=metas)
+    retained = m.last_aux.num_gaussians_retained
+    # the bias alone moves: logit(0.1) = -2.197, every other parameter as without the prior
+    last = m.opacity_branch[-1] if mid_channels else m.opacity_branch
+    assert torch.allclose(last.bias, torch.tensor([-2.1972246]))
+    ref = dict(default.named_parameters())
+    assert all(torch.equal(p, ref[k]) for k, p in m.named_parameters() if p is not last.bias)
+    # with a 0.5 threshold the prior drops most Gaussians the default keeps
+    m.opacity_threshold = default.opacity_threshold = 0.5
+    m(x, metas=metas)
+    default(x, metas=metas)
+    assert m.last_aux.num_gaussians_retained < default.last_aux.num_gaussians_retained
+    assert retained == 64  # the default 0.01 threshold keeps all at 0.1
+    with pytest.raises(ValueError, match='opacity_prior'):
+        GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_prior=1.0, **small)
+
+
 def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
     metas = make_metas(1, 2, img_aug='random')
     x = torch.randn(1, 2, 4, 4, 8)

@@ -34,6 +34,7 @@ of the distribution's ``\sigma_d``; the mean ``\bar d`` is still the distributio
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import torch
@@ -203,6 +204,9 @@ class GaussianLSSTransform(ViewTransformBase):
         error_tolerance: ``k`` (default 0.5): the footprint spans ``mu +- k sigma``.
         cov_dilation: px² added to the diagonal of every BEV covariance (default 0.3).
         opacity_threshold: Gaussians with opacity below it are not splatted (default 0.01).
+        opacity_prior: the opacity every pixel starts at: the opacity branch's last conv gets
+            the bias ``log(p / (1 - p))`` at ``init_weights``. None (default, as the authors'
+            code) keeps PyTorch's initialisation, whose opacities start near 0.5.
         bev_range: ``(x_min, y_min, x_max, y_max)`` metres (default +-50).
         bev_scales: grid sizes (``n`` for ``n x n``, or ``(H, W)``) over ``bev_range``
             (default ``(50, 100, 200)``: 2 m, 1 m, 0.5 m).
@@ -272,7 +276,7 @@ class GaussianLSSTransform(ViewTransformBase):
                  feature_stride: float | Sequence[float] | None = None,
                  depth_range: Sequence[float] = (1.0, 61.0), num_depth_bins: int = 64,
                  error_tolerance: float = 0.5, cov_dilation: float = 0.3,
-                 opacity_threshold: float = 0.01,
+                 opacity_threshold: float = 0.01, opacity_prior: float | None = None,
                  bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
                  bev_scales: Sequence[Any] = (50, 100, 200), blend: str = 'alpha',
                  multi_scale_fusion: str = 'conv', mid_channels: int | None = 256,
@@ -298,11 +302,14 @@ class GaussianLSSTransform(ViewTransformBase):
                              f'covariance positive definite), got {cov_dilation}')
         if not 0.0 <= opacity_threshold < 1.0:
             raise ValueError(f'opacity_threshold must be in [0, 1), got {opacity_threshold}')
+        if opacity_prior is not None and not 0.0 < opacity_prior < 1.0:
+            raise ValueError(f'opacity_prior must be in (0, 1) or None, got {opacity_prior}')
         if blend not in ('alpha', 'sum'):
             raise ValueError(f"blend must be 'alpha' or 'sum', got {blend!r}")
         self.error_tolerance = float(error_tolerance)
         self.cov_dilation = float(cov_dilation)
         self.opacity_threshold = float(opacity_threshold)
+        self.opacity_prior = None if opacity_prior is None else float(opacity_prior)
         self.blend = blend
         self.spread = spread
         if len(branch_conv_bias) != 3:
@@ -334,6 +341,13 @@ class GaussianLSSTransform(ViewTransformBase):
                                  f'{rng!r}')
             self.position_range = tuple(float(v) for v in rng)
             self.pos_embed = embedding_mlp(out_channels, pos['hidden_channels'])
+
+    def init_weights(self) -> None:
+        super().init_weights()
+        if self.opacity_prior is not None:
+            last = self.opacity_branch[-1] if isinstance(self.opacity_branch, nn.Sequential) \
+                else self.opacity_branch
+            nn.init.constant_(last.bias, math.log(self.opacity_prior / (1 - self.opacity_prior)))
 
     def _embedding_options(self, name: str, cfg: dict | None,
                            keys: tuple[str, ...]) -> dict | None:
