@@ -290,7 +290,7 @@ def markdown(runs: list[dict], missing: list[tuple[str, int]]) -> str:
     """The per-setting summary, every run, and the grid's runs not yet done."""
     what = {name: s.what for name, s in SETTINGS.items()}
     summary = tool_utils.markdown_table(
-        ['setting', 'seeds', f'vehicle IoU@0.50, mean [min, max]', 'AbsRel',
+        ['setting', 'seeds', 'vehicle IoU@0.50, mean [min, max]', 'AbsRel',
          'coverage at 1 sigma (%)', 'AUSE', 'retained Gaussians', 'train (min)', 'what'],
         [[r['setting'], ' '.join(map(str, r['seeds'])), _mean_range(r['iou'], digits=4),
           _mean_range(r['abs_rel'], digits=2), _mean_range(r['coverage_k1'], 100, 1),
