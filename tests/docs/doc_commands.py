@@ -45,6 +45,8 @@ NEEDS = {
     'root': 'root rights on the machine',
     'mmdetection3d': "a checkout of upstream mmdetection3d (projects/BEVFusion)",
     'slurm': 'a Slurm cluster',
+    'cpu-hours': 'hours of CPU time (a grid of full trainings; the same tool runs on a small '
+                 'grid in the suite)',
 }
 
 #: upper-case words the docs' commands use as real values, not as placeholders
@@ -271,7 +273,8 @@ def _set_option(args: list[str], option: str, value: str) -> list[str]:
 def substitute_lengths(script: str, args: list[str]) -> list[str]:
     """The tiny-set sizes: the preset, epochs, iterations of the tools that have them."""
     args = [_EPOCH_CKPT.sub('epoch_1.pth', a) for a in args]
-    if script in ('tools/quickstart.sh', 'tools/quickstart.py'):
+    if script in ('tools/quickstart.sh', 'tools/quickstart.py',
+                  'tools/analysis/quickstart_ablation.py'):
         args = _set_option(_set_option(args, '--preset', 'tiny'), '--epochs', '1')
     elif script == 'tools/create_synthetic_nuscenes.py':
         args = _set_option(args, '--preset', 'tiny')

@@ -80,17 +80,20 @@ def test_a_run_without_its_run_info_is_refused(tmp_path):
 
 
 @pytest.mark.slow  # two one-epoch quickstarts on tiny worlds: ~2-3 min on 2 busy cores
-def test_a_two_run_grid_trains_collects_and_keeps_its_records(tmp_path):
+def test_a_two_run_grid_trains_collects_and_keeps_its_records(tmp_path, monkeypatch):
+    # relative paths are the caller's, as for every tool (not the repository's)
+    monkeypatch.chdir(tmp_path)
     out = tmp_path / 'table'
-    common = ['--preset', 'tiny', '--epochs', '1', '--seeds', '1', '--data-prefix',
-              str(tmp_path / 'nus'), '--work-root', str(tmp_path / 'runs'), '--out-dir',
-              str(out)]
+    common = ['--preset', 'tiny', '--epochs', '1', '--seeds', '1', '--data-prefix', 'nus',
+              '--work-root', 'runs', '--out-dir', 'table']
     runs = qa.main(['--settings', 'gaussianlss', 'single_scale', '--jobs', '2', *common])
     assert [(r['setting'], r['seed']) for r in runs] == [('gaussianlss', 1), ('single_scale', 1)]
     for r in runs:
         assert 0.0 <= r['iou'] <= 1.0 and r['epochs'] == 1
         assert 0.0 <= r['retained_fraction'] <= 1.0 and r['abs_rel'] > 0
     assert (tmp_path / 'nus_seed1' / 'nuscenes_infos_val.pkl').is_file()  # world 1
+    assert runs[1]['command'].startswith('tools/quickstart.py --data-root nus_seed1 --work-dir '
+                                         'runs/single_scale/seed1 --seed 1')
     assert "model.view_transform.bev_scales=(96,)" in runs[1]['command']
     dumped = (tmp_path / 'runs' / 'single_scale' / 'seed1' / 'config.py').read_text()
     assert 'bev_scales=(96, )' in dumped or 'bev_scales=(\n' in dumped

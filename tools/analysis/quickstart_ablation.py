@@ -194,17 +194,18 @@ def train_one(setting: str, seed: int, args: argparse.Namespace) -> Path:
     """Run the quickstart of ``setting``/``seed``; its log goes to ``quickstart.log``."""
     work = run_dir(args.work_root, setting, seed)
     work.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, str(REPO_ROOT / 'tools' / 'quickstart.py'),
-           *quickstart_args(setting, seed, args)]
+    qs_args = quickstart_args(setting, seed, args)
+    cmd = [sys.executable, str(REPO_ROOT / 'tools' / 'quickstart.py'), *qs_args]
     tool_utils.write_json(work / RUN_INFO, dict(
-        setting=setting, seed=seed, command=shlex.join(cmd[1:]), commit=git_commit(),
-        machine=machine(), started=time.strftime('%Y-%m-%d %H:%M:%S')))
+        setting=setting, seed=seed, command=shlex.join(['tools/quickstart.py', *qs_args]),
+        commit=git_commit(), machine=machine(), started=time.strftime('%Y-%m-%d %H:%M:%S')))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(REPO_ROOT), *filter(None, [os.environ.get('PYTHONPATH')])]))
     print(f'[quickstart_ablation] {setting}/seed{seed}: training ({work / "quickstart.log"})',
           flush=True)
     with open(work / 'quickstart.log', 'w') as log:
-        proc = subprocess.run(cmd, cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        # relative paths (work dir, data root) are the caller's: same cwd
+        proc = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
     if proc.returncode != 0:
         raise RuntimeError(f'{setting}/seed{seed} failed (exit {proc.returncode}); the end of '
                            f'{work / "quickstart.log"} says why')
