@@ -64,9 +64,12 @@ def test_merge_replaces_a_rerun_and_the_table_has_mean_and_range():
     assert rows['gaussianlss']['seeds'] == [0, 1]
     assert rows['gaussianlss']['iou'] == pytest.approx((0.33, 0.30, 0.36))
     assert rows['lss']['iou'] == (0.40, 0.40, 0.40)
+    # against gaussianlss on the same seed only (seed 0: 0.40 - 0.36)
+    assert rows['lss']['iou_delta'] == pytest.approx((0.04, 0.04, 0.04))
+    assert rows['lss']['paired_seeds'] == 1 and rows['gaussianlss']['iou_delta'] is None
     md = qa.markdown(runs, [('lss', 1)])
-    assert '| gaussianlss | 0 1 | 0.3300 [0.3000, 0.3600] |' in md
-    assert '| lss | 0 | 0.4000 |' in md
+    assert '| gaussianlss | 0 1 | 0.3300 [0.3000, 0.3600] | - |' in md
+    assert '| lss | 0 | 0.4000 | +0.0400 (n=1) |' in md
     assert 'Not run yet' in md and 'lss/seed1' in md
 
 

@@ -262,25 +262,36 @@ def _stats(values: list[float | None]) -> tuple[float, float, float] | None:
     return statistics.fmean(values), min(values), max(values)
 
 
+#: the setting every other one is compared with, seed by seed
+REFERENCE = 'gaussianlss'
+
+
 def summarise(runs: list[dict]) -> list[dict]:
-    """Per setting: the number of seeds and (mean, min, max) of every metric."""
+    """Per setting: its seeds, (mean, min, max) of every metric, and of ``iou_delta``: its IoU
+    minus the ``REFERENCE`` setting's IoU on the same seed (the same world and training seed;
+    over the seeds both have), which removes the spread between worlds."""
+    reference = {r['seed']: r['iou'] for r in runs if r['setting'] == REFERENCE}
     rows = []
     for name in dict.fromkeys(r['setting'] for r in runs):
         mine = [r for r in runs if r['setting'] == name]
+        deltas = [r['iou'] - reference[r['seed']] for r in mine if r['seed'] in reference]
         rows.append(dict(setting=name, seeds=sorted(r['seed'] for r in mine),
                          **{k: _stats([r[k] for r in mine])
                             for k in ('iou', 'abs_rel', 'coverage_k1', 'ause',
-                                      'retained_fraction', 'train_min')}))
+                                      'retained_fraction', 'train_min')},
+                         iou_delta=None if name == REFERENCE else _stats(deltas),
+                         paired_seeds=0 if name == REFERENCE else len(deltas)))
     return rows
 
 
-def _mean_range(st, scale: float = 1.0, digits: int = 3) -> str:
+def _mean_range(st, scale: float = 1.0, digits: int = 3, signed: bool = False) -> str:
     if st is None:
         return '-'
     mean, lo, hi = (v * scale for v in st)
+    f = f'{"+" if signed else ""}.{digits}f'
     if lo == hi:
-        return f'{mean:.{digits}f}'
-    return f'{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]'
+        return f'{mean:{f}}'
+    return f'{mean:{f}} [{lo:{f}}, {hi:{f}}]'
 
 
 def _value(v, scale: float = 1.0, digits: int = 3) -> str:
@@ -291,9 +302,12 @@ def markdown(runs: list[dict], missing: list[tuple[str, int]]) -> str:
     """The per-setting summary, every run, and the grid's runs not yet done."""
     what = {name: s.what for name, s in SETTINGS.items()}
     summary = tool_utils.markdown_table(
-        ['setting', 'seeds', 'vehicle IoU@0.50, mean [min, max]', 'AbsRel',
+        ['setting', 'seeds', 'vehicle IoU@0.50, mean [min, max]',
+         f'IoU minus {REFERENCE} (same seed)', 'AbsRel',
          'coverage at 1 sigma (%)', 'AUSE', 'retained Gaussians', 'train (min)', 'what'],
         [[r['setting'], ' '.join(map(str, r['seeds'])), _mean_range(r['iou'], digits=4),
+          '-' if r['iou_delta'] is None else
+          f'{_mean_range(r["iou_delta"], digits=4, signed=True)} (n={r["paired_seeds"]})',
           _mean_range(r['abs_rel'], digits=2), _mean_range(r['coverage_k1'], 100, 1),
           _mean_range(r['ause'], digits=2), _mean_range(r['retained_fraction'], digits=2),
           _mean_range(r['train_min'], digits=1), what.get(r['setting'], '?')]
