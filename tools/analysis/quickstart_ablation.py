@@ -25,7 +25,8 @@ with one change (``SETTINGS``; ``--list`` prints them). Run ``<setting>/seed<s>`
 Writes into ``--out-dir`` (default: the work root) ``quickstart_ablation.json`` (every run:
 setting, seed, held-out vehicle IoU, the depth-vs-LiDAR summary, the final retained fraction
 of Gaussians, wall time, CPU, commit) and ``quickstart_ablation.md`` (per setting the mean and
-range over its seeds, then every run, then the runs of the grid not yet done). Runs already
+range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds, then every run, then
+the runs of the grid not yet done). Runs already
 in that JSON are kept, so a grid can be filled over several sessions or machines; a run
 collected again replaces its record. Numbers from different CPUs are not comparable to the
 bit (README, "What a number depends on"): the table names each run's CPU.
