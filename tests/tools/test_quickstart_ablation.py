@@ -17,6 +17,7 @@ EXPECTED = {
     'lss': {},
     'sum_blend': dict(blend='sum'),
     'single_scale': dict(bev_sizes=((96, 96), )),
+    'lss_3_scales': dict(bev_sizes=((24, 24), (48, 48), (96, 96))),
     'opacity_thr_0': dict(opacity_threshold=0.0),
     'opacity_prior_0.1': dict(opacity_prior=0.1),
     'k_1': dict(error_tolerance=1.0),

@@ -79,6 +79,9 @@ SETTINGS: dict[str, Setting] = {
                          options={_VT + 'blend': 'sum'}),
     'single_scale': Setting('GaussianLSS, one 96x96 render instead of 24/48/96',
                             options={_VT + 'bev_scales': (96, )}),
+    'lss_3_scales': Setting("LSS baseline with GaussianLSS's three renders 24/48/96 (pooled "
+                            'per scale, fused the same way) instead of one 96x96', LSS,
+                            options={_VT + 'bev_scales': (24, 48, 96)}),
     'opacity_thr_0': Setting('GaussianLSS, opacity threshold 0 (every Gaussian splatted)',
                              options={_VT + 'opacity_threshold': 0.0}),
     'opacity_prior_0.1': Setting('GaussianLSS, opacities start at 0.1 (opacity branch bias '
