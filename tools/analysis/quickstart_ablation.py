@@ -247,7 +247,8 @@ def collect_run(work: Path) -> dict | None:
         retained_fraction=final_scalar(work, 'vt_retained_fraction'),
         train_min=res['times']['train_s'] / 60, load_average=res.get('load_average'),
         cpu=info['machine']['cpu'], cpu_capability=info['machine']['cpu_capability'],
-        commit=info.get('commit'), command=info['command'], started=info.get('started'))
+        commit=info.get('commit'), command=info['command'], started=info.get('started'),
+        note=info.get('note'))
 
 
 def merge(recorded: list[dict], collected: list[dict]) -> list[dict]:
