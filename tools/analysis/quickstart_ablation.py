@@ -26,10 +26,10 @@ Writes into ``--out-dir`` (default: the work root) ``quickstart_ablation.json`` 
 setting, seed, held-out vehicle IoU, the depth-vs-LiDAR summary, the final retained fraction
 of Gaussians, wall time, CPU, commit) and ``quickstart_ablation.md`` (per setting the mean and
 range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds, then every run, then
-the runs of the grid not yet done). Runs already
-in that JSON are kept, so a grid can be filled over several sessions or machines; a run
-collected again replaces its record. Numbers from different CPUs are not comparable to the
-bit (README, "What a number depends on"): the table names each run's CPU.
+the runs of the grid not yet done). Runs already in that JSON are kept, so a grid can be filled
+over several sessions or machines; a run collected again replaces its record. Numbers from
+different CPUs are not comparable to the bit (README, "What a number depends on"): the table
+names each run's CPU.
 """
 from __future__ import annotations
 
@@ -49,7 +49,7 @@ from pathlib import Path
 if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from tools.analysis import tool_utils  # noqa: E402
+from tools.analysis import plot_log, tool_utils  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 RESULTS_JSON = 'quickstart_ablation.json'
@@ -217,13 +217,9 @@ def train_one(setting: str, seed: int, args: argparse.Namespace) -> Path:
 
 
 def final_scalar(work: Path, key: str) -> float | None:
-    """The last logged value of a training scalar (``vis_data/scalars.json``)."""
-    value = None
-    for scalars in sorted(work.glob('*/vis_data/scalars.json')):
-        for line in scalars.read_text().splitlines():
-            if f'"{key}"' in line:
-                value = json.loads(line)[key]
-    return value
+    """The last logged value of a training scalar (the newest ``vis_data/scalars.json``)."""
+    values = [r[key] for r in plot_log.read_scalars(plot_log.find_scalars(work)) if key in r]
+    return values[-1] if values else None
 
 
 def collect_run(work: Path) -> dict | None:
