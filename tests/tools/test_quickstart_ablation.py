@@ -74,6 +74,24 @@ def test_merge_replaces_a_rerun_and_the_table_has_mean_and_range():
     assert 'Not run yet' in md and 'lss/seed1' in md
 
 
+def test_side_by_side_differences_pair_only_the_seeds_both_have():
+    runs = [_run('gaussianlss', 0, 0.30), _run('gaussianlss', 1, 0.50), _run('gaussianlss', 2, 0.2),
+            _run('lss', 0, 0.40), _run('lss', 1, 0.45), _run('lss_2x', 2, 0.9)]
+    assert {a for a, _, _ in qa.COMPARISONS} | {b for _, b, _ in qa.COMPARISONS} <= set(
+        qa.SETTINGS)
+    rows = {(p['a'], p['b']): p for p in qa.paired_differences(runs)}
+    glss_lss = rows[('gaussianlss', 'lss')]
+    assert glss_lss['per_seed'] == pytest.approx({0: -0.10, 1: 0.05})  # no lss on seed 2
+    assert glss_lss['stats'] == pytest.approx((-0.025, -0.10, 0.05))
+    assert rows[('gaussianlss_2x', 'lss_2x')]['per_seed'] == {}
+    assert rows[('gaussianlss_2x', 'lss_2x')]['stats'] is None
+    assert rows[('lss_2x', 'lss')]['per_seed'] == {}  # lss_2x on seed 2 only, lss on 0 and 1
+    md = qa.markdown(runs, [])
+    assert "| gaussianlss - lss | each method's recipe, 16 epochs | -0.1000 | +0.0500 | - | " \
+           '-0.0250 [-0.1000, +0.0500] |' in md
+    assert '| gaussianlss_2x - lss_2x |' in md and '| - | - | - | - |' in md
+
+
 def test_a_run_without_its_run_info_is_refused(tmp_path):
     work = tmp_path / 'gaussianlss' / 'seed0'
     work.mkdir(parents=True)

@@ -25,8 +25,9 @@ with one change (``SETTINGS``; ``--list`` prints them). Run ``<setting>/seed<s>`
 Writes into ``--out-dir`` (default: the work root) ``quickstart_ablation.json`` (every run:
 setting, seed, held-out vehicle IoU, the depth-vs-LiDAR summary, the final retained fraction
 of Gaussians, wall time, CPU, commit) and ``quickstart_ablation.md`` (per setting the mean and
-range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds, then every run, then
-the runs of the grid not yet done). Runs already in that JSON are kept, so a grid can be filled
+range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds; then GaussianLSS
+against LSS and each method's gain from twice the epochs, seed by seed (``COMPARISONS``); then
+every run, then the runs of the grid not yet done). Runs already in that JSON are kept, so a grid can be filled
 over several sessions or machines; a run collected again replaces its record. Numbers from
 different CPUs are not comparable to the bit (README, "What a number depends on"): the table
 names each run's CPU.
@@ -285,6 +286,32 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
+#: (a, b, what they share): a's IoU minus b's, seed by seed. The first four put the methods
+#: side by side at equal settings; the last two are what twice the budget gains each method.
+COMPARISONS: list[tuple[str, str, str]] = [
+    ('gaussianlss', 'lss', "each method's recipe, 16 epochs"),
+    ('gaussianlss_2x', 'lss_2x', "each method's recipe, 32 epochs (equal budget, doubled)"),
+    ('single_scale', 'lss', 'one 96x96 grid each, 16 epochs'),
+    ('gaussianlss', 'lss_3_scales', 'three grids 24/48/96 each, 16 epochs'),
+    ('gaussianlss_2x', 'gaussianlss', 'GaussianLSS: 32 epochs minus 16'),
+    ('lss_2x', 'lss', 'LSS: 32 epochs minus 16'),
+]
+
+
+def paired_differences(runs: list[dict],
+                       comparisons: list[tuple[str, str, str]] = COMPARISONS) -> list[dict]:
+    """Per comparison ``(a, b, what)``: ``{seed: IoU of a minus IoU of b}`` over the seeds both
+    have run, and (mean, min, max) of those (None before both share a seed)."""
+    iou = {(r['setting'], r['seed']): r['iou'] for r in runs}
+    rows = []
+    for a, b, what in comparisons:
+        per_seed = {seed: value - iou[(b, seed)] for (name, seed), value in sorted(iou.items())
+                    if name == a and (b, seed) in iou}
+        rows.append(dict(a=a, b=b, what=what, per_seed=per_seed,
+                         stats=_stats(list(per_seed.values()))))
+    return rows
+
+
 def _mean_range(st, scale: float = 1.0, digits: int = 3, signed: bool = False) -> str:
     if st is None:
         return '-'
@@ -300,7 +327,8 @@ def _value(v, scale: float = 1.0, digits: int = 3) -> str:
 
 
 def markdown(runs: list[dict], missing: list[tuple[str, int]]) -> str:
-    """The per-setting summary, every run, and the grid's runs not yet done."""
+    """The per-setting summary, the ``COMPARISONS`` seed by seed, every run, and the grid's
+    runs not yet done."""
     what = {name: s.what for name, s in SETTINGS.items()}
     summary = tool_utils.markdown_table(
         ['setting', 'seeds', 'vehicle IoU@0.50, mean [min, max]',
@@ -323,13 +351,23 @@ def markdown(runs: list[dict], missing: list[tuple[str, int]]) -> str:
           '-' if not r.get('load_average') else f'{r["load_average"][0]:.1f}',
           f'{r["cpu"]} ({r["cpu_capability"]})', (r.get('commit') or '-')[:12]]
          for r in runs])
+    seeds = sorted({r['seed'] for r in runs})
+    pairs = tool_utils.markdown_table(
+        ['a minus b', 'what they share', *(f'seed {s}' for s in seeds), 'mean [min, max]'],
+        [[f'{p["a"]} - {p["b"]}', p['what'],
+          *('-' if s not in p['per_seed'] else f'{p["per_seed"][s]:+.4f}' for s in seeds),
+          _mean_range(p['stats'], digits=4, signed=True)]
+         for p in paired_differences(runs)])
     parts = ['# Quickstart ablation grid', '',
              'Written by `tools/analysis/quickstart_ablation.py` from each run\'s '
              '`results.json`. Held-out (mini_val) vehicle IoU at threshold 0.50; depth vs '
              'LiDAR of the same scenes; "retained": the fraction of Gaussians above the '
              'opacity threshold at the last training iteration; "load": the 1-min load '
              'average at the end of the run. A seed is the training seed and the synthetic '
-             'world.', '', '## Per setting', '', summary, '', '## Every run', '', every]
+             'world.', '', '## Per setting', '', summary, '',
+             '## Side by side, seed by seed', '',
+             'IoU@0.50 of a minus that of b on the same seed; "-": not both run yet.', '',
+             pairs, '', '## Every run', '', every]
     if missing:
         parts += ['', '## Not run yet', '',
                   ', '.join(f'{name}/seed{seed}' for name, seed in missing)]
