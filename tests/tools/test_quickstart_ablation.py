@@ -90,6 +90,8 @@ def test_side_by_side_differences_pair_only_the_seeds_both_have():
     assert "| gaussianlss - lss | each method's recipe, 16 epochs | -0.1000 | +0.0500 | - | " \
            '-0.0250 [-0.1000, +0.0500] |' in md
     assert '| gaussianlss_2x - lss_2x |' in md and '| - | - | - | - |' in md
+    assert "| gaussianlss_2x - lss_2x | each method's recipe, 32 epochs (equal budget, " \
+           'doubled) | - | - | - | - |' in md
 
 
 def test_a_run_without_its_run_info_is_refused(tmp_path):

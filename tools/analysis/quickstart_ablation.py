@@ -27,10 +27,10 @@ setting, seed, held-out vehicle IoU, the depth-vs-LiDAR summary, the final retai
 of Gaussians, wall time, CPU, commit) and ``quickstart_ablation.md`` (per setting the mean and
 range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds; then GaussianLSS
 against LSS and each method's gain from twice the epochs, seed by seed (``COMPARISONS``); then
-every run, then the runs of the grid not yet done). Runs already in that JSON are kept, so a grid can be filled
-over several sessions or machines; a run collected again replaces its record. Numbers from
-different CPUs are not comparable to the bit (README, "What a number depends on"): the table
-names each run's CPU.
+every run, then the runs of the grid not yet done). Runs already in that JSON are kept, so a
+grid can be filled over several sessions or machines; a run collected again replaces its
+record. Numbers from different CPUs are not comparable to the bit (README, "What a number
+depends on"): the table names each run's CPU.
 """
 from __future__ import annotations
 
@@ -264,19 +264,25 @@ def _stats(values: list[float | None]) -> tuple[float, float, float] | None:
     return statistics.fmean(values), min(values), max(values)
 
 
+def _seed_differences(runs: list[dict], a: str, b: str) -> dict[int, float]:
+    """``{seed: IoU of a minus IoU of b}`` over the seeds both settings have run (the same
+    world and training seed), which removes the spread between worlds."""
+    iou = {(r['setting'], r['seed']): r['iou'] for r in runs}
+    return {seed: value - iou[(b, seed)] for (name, seed), value in sorted(iou.items())
+            if name == a and (b, seed) in iou}
+
+
 #: the setting every other one is compared with, seed by seed
 REFERENCE = 'gaussianlss'
 
 
 def summarise(runs: list[dict]) -> list[dict]:
     """Per setting: its seeds, (mean, min, max) of every metric, and of ``iou_delta``: its IoU
-    minus the ``REFERENCE`` setting's IoU on the same seed (the same world and training seed;
-    over the seeds both have), which removes the spread between worlds."""
-    reference = {r['seed']: r['iou'] for r in runs if r['setting'] == REFERENCE}
+    minus the ``REFERENCE`` setting's IoU on the same seed (``_seed_differences``)."""
     rows = []
     for name in dict.fromkeys(r['setting'] for r in runs):
         mine = [r for r in runs if r['setting'] == name]
-        deltas = [r['iou'] - reference[r['seed']] for r in mine if r['seed'] in reference]
+        deltas = list(_seed_differences(runs, name, REFERENCE).values())
         rows.append(dict(setting=name, seeds=sorted(r['seed'] for r in mine),
                          **{k: _stats([r[k] for r in mine])
                             for k in ('iou', 'abs_rel', 'coverage_k1', 'ause',
@@ -286,8 +292,9 @@ def summarise(runs: list[dict]) -> list[dict]:
     return rows
 
 
-#: (a, b, what they share): a's IoU minus b's, seed by seed. The first four put the methods
-#: side by side at equal settings; the last two are what twice the budget gains each method.
+#: (a, b, what they share): a's IoU minus b's, seed by seed. The first two put the methods'
+#: recipes side by side at the same budget, the next two at the same BEV grids; the last two
+#: are what twice the budget gains each method.
 COMPARISONS: list[tuple[str, str, str]] = [
     ('gaussianlss', 'lss', "each method's recipe, 16 epochs"),
     ('gaussianlss_2x', 'lss_2x', "each method's recipe, 32 epochs (equal budget, doubled)"),
@@ -300,13 +307,11 @@ COMPARISONS: list[tuple[str, str, str]] = [
 
 def paired_differences(runs: list[dict],
                        comparisons: list[tuple[str, str, str]] = COMPARISONS) -> list[dict]:
-    """Per comparison ``(a, b, what)``: ``{seed: IoU of a minus IoU of b}`` over the seeds both
-    have run, and (mean, min, max) of those (None before both share a seed)."""
-    iou = {(r['setting'], r['seed']): r['iou'] for r in runs}
+    """Per comparison ``(a, b, what)``: ``per_seed`` (``_seed_differences``) and the (mean,
+    min, max) of those (None before both share a seed)."""
     rows = []
     for a, b, what in comparisons:
-        per_seed = {seed: value - iou[(b, seed)] for (name, seed), value in sorted(iou.items())
-                    if name == a and (b, seed) in iou}
+        per_seed = _seed_differences(runs, a, b)
         rows.append(dict(a=a, b=b, what=what, per_seed=per_seed,
                          stats=_stats(list(per_seed.values()))))
     return rows
