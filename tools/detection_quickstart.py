@@ -4,7 +4,7 @@ Usage::
 
     python tools/detection_quickstart.py [--data-root data/nuscenes_synthetic] [--work-dir
         work_dirs/detection_quickstart] [--epochs N] [--seed S] [--detectors NAME ...]
-        [--threads N] [--cfg-options key=value ...]
+        [--train-on-eval] [--threads N] [--cfg-options key=value ...]
 
 The detectors (``configs/quickstart/``) share the backbone (RegNetX-200MF, random init), the
 96x256 images, the 32-channel image features, the data pipeline, the optimiser and the
@@ -44,8 +44,11 @@ DETECTORS = {
     'bevformer': REPO_ROOT / 'configs/quickstart/bevformer_quickstart_cpu.py',
     'official': REPO_ROOT / 'configs/quickstart/official_quickstart_cpu.py',
 }
-NDS_KEY = 'NuScenes metric/pred_instances_3d_NuScenes/NDS'
-MAP_KEY = 'NuScenes metric/pred_instances_3d_NuScenes/mAP'
+METRIC = 'NuScenes metric/pred_instances_3d_NuScenes/'
+NDS_KEY = METRIC + 'NDS'
+MAP_KEY = METRIC + 'mAP'
+# printed next to NDS and mAP: the car AP at 2 m and the mean translation/orientation errors
+EXTRA = {'car AP@2m': 'car_AP_dist_2.0', 'mATE': 'mATE', 'mAOE': 'mAOE'}
 
 
 def log(msg: str) -> None:
@@ -63,6 +66,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help='epochs for every detector (default 5 = 400 iterations)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--detectors', nargs='+', default=list(DETECTORS), choices=list(DETECTORS))
+    p.add_argument('--train-on-eval', action='store_true',
+                   help='train on the evaluation frames themselves (mini_val): the check that a '
+                        'detector can memorise what it is scored on')
     p.add_argument('--threads', type=int, default=1,
                    help='torch intra-op threads of the main process (see tools/quickstart.py)')
     p.add_argument('--cfg-options', nargs='+', action=DictAction,
@@ -78,6 +84,8 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
 
     cfg = load_cfg(DETECTORS[name], root, work_dir, seed=args.seed, epochs=args.epochs,
                    cfg_options=args.cfg_options)
+    if args.train_on_eval:
+        cfg.train_dataloader.dataset.ann_file = cfg.val_dataloader.dataset.ann_file
     # evaluated once, by Runner.test below (the train loop would also validate after its
     # last epoch, whatever val_interval says)
     cfg.val_cfg = cfg.val_dataloader = cfg.val_evaluator = None
@@ -103,11 +111,14 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
 
 
 def table(results: dict) -> str:
-    rows = ['| detector | config | params | iterations | NDS | mAP | train min |',
-            '|---|---|---:|---:|---:|---:|---:|']
+    rows = ['| detector | config | params | iterations | NDS | mAP | '
+            + ' | '.join(EXTRA) + ' | train min |',
+            '|---|---|---:|---:|---:|---:|' + '---:|' * len(EXTRA) + '---:|']
     for name, r in results.items():
+        extra = ' | '.join(f'{r["metrics"].get(METRIC + k, float("nan")):.4f}'
+                           for k in EXTRA.values())
         rows.append(f'| {name} | `{r["config"]}` | {r["params"] / 1e6:.2f} M | '
-                    f'{r["iterations"]} | {r["nds"]:.4f} | {r["map"]:.4f} | '
+                    f'{r["iterations"]} | {r["nds"]:.4f} | {r["map"]:.4f} | {extra} | '
                     f'{r["train_s"] / 60:.1f} |')
     return '\n'.join(rows)
 
@@ -127,6 +138,7 @@ def main(argv: list[str] | None = None) -> dict:
         results[name] = run_one(name, args, root, work_dir)
         log(f'{name}: NDS {results[name]["nds"]:.4f}, mAP {results[name]["map"]:.4f}')
     summary = dict(results=results, epochs=args.epochs, seed=args.seed, data_root=str(root),
+                   train_on_eval=args.train_on_eval, cfg_options=args.cfg_options,
                    torch_threads=torch.get_num_threads(), load_average=os.getloadavg(),
                    cpu_count=os.cpu_count())
     (out / 'results.json').write_text(json.dumps(summary, indent=2))

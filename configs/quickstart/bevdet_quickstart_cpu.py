@@ -16,10 +16,16 @@ voxel_size = [1.6, 1.6, 8.0]
 channels = 32
 
 # the base pipelines at 96x256; in training fit the width (any source size: the tiny preset's
-# 400x225 or 1600x900), keep the bottom rows, small rotations (flips as the base)
+# 400x225 or 1600x900), keep the bottom rows, small rotations, the base's image flips.
+# No BEV flips (the base's rotation and scale stay): a detector this small reads headings
+# from the scene (which side of the road a vehicle drives on), and a mirrored BEV reverses
+# that cue, so with BEV flips it heads half of the vehicles backwards (memorising its own
+# frames: car orientation error 1.74 rad with them, 0.29 without;
+# docs/benchmarks/detection_quickstart.md).
 train_pipeline = [dict(s, final_size=image_size, resize_lim=None, bot_pct_lim=(0.0, 0.05),
-                       rot_lim=(-3.0, 3.0))
-                  if s.type == 'GaussianLSSImageAug' else s for s in _base_.train_pipeline]
+                       rot_lim=(-3.0, 3.0)) if s.type == 'GaussianLSSImageAug' else
+                  dict(s, flip_x_prob=0.0, flip_y_prob=0.0) if s.type == 'GaussianLSSBEVAug'
+                  else s for s in _base_.train_pipeline]
 test_pipeline = [dict(s, final_size=image_size) if s.type == 'GaussianLSSImageAug' else s
                  for s in _base_.test_pipeline]
 train_dataloader = dict(batch_size=2, num_workers=1,

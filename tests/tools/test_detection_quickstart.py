@@ -38,3 +38,18 @@ def test_bad_arguments_stop_before_any_work(tmp_path):
         dq.parse_args(['--epochs', '0'])
     with pytest.raises(SystemExit):
         dq.parse_args(['--detectors', 'centerpoint'])
+
+
+def test_train_on_eval_trains_on_the_evaluation_frames(tiny_nuscenes_root, tmp_path, capsys):
+    from mmengine.config import Config
+
+    from tools import detection_quickstart as dq
+
+    work = tmp_path / 'mem'
+    summary = dq.main(['--data-root', str(tiny_nuscenes_root), '--work-dir', str(work),
+                       '--epochs', '1', '--detectors', 'bevdet', '--train-on-eval'])
+    cfg = Config.fromfile(str(work / 'bevdet' / 'config.py'))
+    assert cfg.train_dataloader.dataset.ann_file == cfg.test_dataloader.dataset.ann_file
+    assert cfg.train_dataloader.dataset.ann_file.endswith('nuscenes_infos_val.pkl')
+    assert summary['train_on_eval'] is True
+    assert '| bevdet |' in capsys.readouterr().out

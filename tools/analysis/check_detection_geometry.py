@@ -29,10 +29,10 @@ survives the filters:
   reflection); the angle of the best 2D rotation between the two (Procrustes), in radians.
   0 when the augmented box turned with the object; pi when its heading points backwards.
 * **front/back of the rendering** (``front_ok``): for cars, trucks and construction vehicles
-  the top of the rendered shape (cabin, cargo, cab windows) lies behind the box centre; the
-  fraction of such objects whose top points have a negative mean x in the original box frame.
-  This checks the annotation's heading against what was drawn (objects seen by at least 30
-  pixels).
+  the top of the rendered shape (cabin, cargo, cab windows) reaches the back of the box but
+  not its front; the fraction of such objects (seen by at least 30 pixels) that show more top
+  points far behind the centre than far ahead of it, in the original box frame. This checks
+  the annotation's heading against what was drawn.
 * **velocity** (``vel_ok``): the fraction of moving objects (> 0.5 m/s) whose velocity keeps
   its sign along the heading (forward stays forward).
 * **test-time inverse** (``inverse_err``): ``boxes_to_original_frame`` of the augmented boxes
@@ -281,6 +281,7 @@ def check_case(original: dict, augmented: dict, maps: list[dict]) -> dict[str, A
                 - boxes_o[[i for i, _ in pairs]][:, :inv.shape[1]])
         diff[:, 6] = _wrap(diff[:, 6])
         inverse_err = float(np.abs(diff).max())
+
 
     def worst(key: str, fn) -> float:
         vals = [r[key] for r in rows if key in r]

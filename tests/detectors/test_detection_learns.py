@@ -1,0 +1,142 @@
+"""Every detector learns: trained on a fixed small batch with its config's own augmentation, it
+finds the batch's vehicles again, centres within one BEV cell and headings within 0.3 rad.
+
+The batch is one keyframe of the tiny synthetic set. Every step draws a new augmentation of it
+(the config's training pipeline: image resize/crop/rotation/flips, BEV rotation and scale), so
+the model must learn the objects and not one picture of them. The check decodes the model's
+boxes on four new draws of the same augmentation (the boxes come back in the sample's original
+frame, ``boxes_to_original_frame``) and compares them with the original boxes of the vehicles
+within 30 m: a vehicle is found when the best prediction of its class within one cell of its
+centre has its heading within 0.3 rad.
+
+Measured on this project's 2-core Xeon (docs/benchmarks/detection_quickstart.md): the BEVDet
+detector finds 0.93 of them, the BEVFormer-style head 0.93, the sparse query head 1.0. With
+the BEV flips the quickstart configs had before (x and y, p 0.5 each) the BEVDet detector
+finds 0.21 after the same steps: it centres the vehicles but heads many of them backwards
+(a mirrored BEV reverses the traffic direction its headings are read from).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[2]
+QUICKSTART = REPO / 'configs' / 'quickstart'
+# detector -> (config, training steps, learning rate x the config's, lowest score counted)
+DETECTORS = {
+    'bevdet_centerhead': (QUICKSTART / 'bevdet_quickstart_cpu.py', 900, 2.5, 0.2),
+    'bevformer_query_head': (QUICKSTART / 'bevformer_quickstart_cpu.py', 2200, 1.0, 0.1),
+    'official_sparse_query_head': (QUICKSTART / 'official_quickstart_cpu.py', 1100, 1.0, 0.1),
+}
+VEHICLES = ('car', 'truck', 'bus', 'trailer', 'construction_vehicle')
+FRAMES = (0, )
+EVAL_DRAWS = 4
+MIN_FOUND = 0.75
+MAX_YAW_ERR = 0.3
+MAX_DIST = 30.0  # metres from the ego: farther vehicles are a few pixels at 96x256
+
+
+def _cfg(path: Path, root: Path):
+    from mmengine.config import Config
+
+    cfg = Config.fromfile(str(path))
+    for split in ('train', 'val', 'test'):
+        cfg[f'{split}_dataloader'].dataset.data_root = str(root) + '/'
+    return cfg
+
+
+def _batch(model, dataset, training: bool):
+    from mmengine.dataset import pseudo_collate
+
+    return model.data_preprocessor(pseudo_collate([dataset[i] for i in FRAMES]),
+                                   training=training)
+
+
+def train_on_batch(cfg, steps: int, lr_mult: float = 1.0, seed: int = 0):
+    """The config's model trained for ``steps`` steps on new augmentation draws of FRAMES,
+    with the config's optimiser at ``lr_mult`` times its learning rate (constant after a short
+    warm-up)."""
+    from mmdet3d.registry import DATASETS, MODELS
+    from mmengine.optim import build_optim_wrapper
+
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    dataset = DATASETS.build(cfg.train_dataloader.dataset)
+    cfg.optim_wrapper.optimizer.lr *= lr_mult
+    optim = build_optim_wrapper(model, cfg.optim_wrapper)
+    base = [g['lr'] for g in optim.param_groups]
+    warmup = 20
+    model.train()
+    history = []
+    for step in range(steps):
+        for g, lr in zip(optim.param_groups, base):
+            g['lr'] = lr * min(1.0, (step + 1) / warmup)
+        losses = model(**_batch(model, dataset, training=True), mode='loss')
+        loss = sum(v for k, v in losses.items() if 'loss' in k)
+        optim.update_params(loss)
+        history.append(float(loss.detach()))
+    first, last = float(np.mean(history[:10])), float(np.mean(history[-20:]))
+    return model, dataset, first, last
+
+
+def found_vehicles(model, dataset, classes, cell: float, min_score: float,
+                   max_dist: float = MAX_DIST) -> dict:
+    """On EVAL_DRAWS new augmentation draws of FRAMES: the fraction of ground-truth vehicles
+    within ``max_dist`` of the ego whose best prediction of their class within one BEV cell of
+    their centre (score >= ``min_score``) has its heading within MAX_YAW_ERR, and the
+    centre-only fraction."""
+    from projects.GaussianLSS.gaussianlss.detectors.bev_detector import boxes_to_original_frame
+
+    vehicle_labels = [classes.index(c) for c in VEHICLES]
+    found = centred = total = 0
+    yaw_errs = []
+    model.eval()
+    for _ in range(EVAL_DRAWS):
+        data = _batch(model, dataset, training=False)
+        with torch.no_grad():
+            out = model(**data, mode='predict')
+        for sample in out:
+            gt = sample.gt_instances_3d
+            keep = torch.isin(gt.labels_3d, torch.tensor(vehicle_labels))
+            gt_boxes = boxes_to_original_frame(gt.bboxes_3d[keep],
+                                               sample.metainfo['lidar_aug_matrix'])
+            gt_labels = gt.labels_3d[keep]
+            near_ego = torch.linalg.norm(gt_boxes.tensor[:, :2], dim=1) <= max_dist
+            gt_boxes, gt_labels = gt_boxes[near_ego], gt_labels[near_ego]
+            pred = sample.pred_instances_3d
+            ok = pred.scores_3d >= min_score
+            p_boxes, p_labels = pred.bboxes_3d.tensor[ok], pred.labels_3d[ok]
+            p_scores = pred.scores_3d[ok]
+            for box, label in zip(gt_boxes.tensor, gt_labels):
+                total += 1
+                near = (p_labels == label) & \
+                    (torch.linalg.norm(p_boxes[:, :2] - box[:2], dim=1) < cell)
+                if not near.any():
+                    continue
+                centred += 1
+                best = p_boxes[near][p_scores[near].argmax()]
+                err = abs((float(best[6] - box[6]) + math.pi) % (2 * math.pi) - math.pi)
+                yaw_errs.append(err)
+                found += err < MAX_YAW_ERR
+    assert total >= 12, f'the batch has only {total} vehicles near the ego: too few to judge'
+    return dict(found=found / total, centred=centred / total, total=total,
+                median_yaw_err=float(np.median(yaw_errs)) if yaw_errs else float('nan'))
+
+
+@pytest.mark.parametrize('name', list(DETECTORS))
+def test_detector_memorises_its_augmented_training_batch(tiny_nuscenes_root, name):
+    path, steps, lr_mult, min_score = DETECTORS[name]
+    cfg = _cfg(path, tiny_nuscenes_root)
+    pipeline = [t['type'] for t in cfg.train_dataloader.dataset.pipeline]
+    assert 'GaussianLSSBEVAug' in pipeline and 'GaussianLSSImageAug' in pipeline
+    model, dataset, first, last = train_on_batch(cfg, steps, lr_mult)
+    assert last < 0.5 * first, f'{name}: the loss fell only from {first:.3f} to {last:.3f}'
+    res = found_vehicles(model, dataset, list(cfg.class_names), float(cfg.voxel_size[0]),
+                         min_score)
+    assert res['found'] >= MIN_FOUND, f'{name}: {res}'
