@@ -9,11 +9,11 @@ frame, ``boxes_to_original_frame``) and compares them with the original boxes of
 within 30 m: a vehicle is found when the best prediction of its class within one cell of its
 centre has its heading within 0.3 rad.
 
-Measured on this project's 2-core Xeon (docs/benchmarks/detection_quickstart.md): the BEVDet
-detector finds 0.93 of them, the BEVFormer-style head 0.93, the sparse query head 1.0. With
-the BEV flips the quickstart configs had before (x and y, p 0.5 each) the BEVDet detector
-finds 0.21 after the same steps: it centres the vehicles but heads many of them backwards
-(a mirrored BEV reverses the traffic direction its headings are read from).
+Calibration on this project's 2-core Xeon (docs/benchmarks/detection_quickstart.md, slightly
+fewer steps than here): the BEVDet detector finds 0.93 of them, the BEVFormer-style head 0.93,
+the sparse query head 1.0. With the BEV flips the quickstart configs had before (x and y,
+p 0.5 each) they find 0.21, 0.11 and 0.07: they centre most vehicles but head them wrongly (a
+mirrored BEV reverses the traffic direction their headings are read from).
 """
 from __future__ import annotations
 
