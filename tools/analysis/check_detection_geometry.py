@@ -75,8 +75,9 @@ def fixed_cases(image_size: Sequence[int] = (256, 704)) -> dict[str, list[dict]]
                          bot_pct_lim=(0.0, 0.0)), **kw)
 
     def bev(rot=0.0, scale=1.0, fx=0.0, fy=0.0, trans=(0.0, 0.0, 0.0)):
-        return dict(type='GaussianLSSBEVAug', rot_range=(rot, rot), scale_ratio_range=(scale, scale),
-                    flip_x_prob=fx, flip_y_prob=fy, translation_std=trans)
+        return dict(type='GaussianLSSBEVAug', rot_range=(rot, rot),
+                    scale_ratio_range=(scale, scale), flip_x_prob=fx, flip_y_prob=fy,
+                    translation_std=trans)
 
     return {
         'identity': [img_test, bev()],
@@ -281,7 +282,6 @@ def check_case(original: dict, augmented: dict, maps: list[dict]) -> dict[str, A
                 - boxes_o[[i for i, _ in pairs]][:, :inv.shape[1]])
         diff[:, 6] = _wrap(diff[:, 6])
         inverse_err = float(np.abs(diff).max())
-
 
     def worst(key: str, fn) -> float:
         vals = [r[key] for r in rows if key in r]
