@@ -102,7 +102,8 @@ def fixed_cases(image_size: Sequence[int] = (256, 704)) -> dict[str, list[dict]]
 
 
 def _debug_maps(data_root: Path, results: dict) -> list[dict] | None:
-    """Per view: the renderer's ``ids`` (H, W), ``depth`` (ray distance) and ``tokens``."""
+    """Per view: the renderer's ``ids`` (H, W) and ``depth`` (ray distance), or None when the
+    set was written without ``--write-debug``."""
     out = []
     for cam in results['cam_names']:
         token = results['images'][cam].get('sample_data_token')
@@ -303,7 +304,7 @@ def _split_pipeline(pipeline: Sequence[dict]) -> tuple[list[dict], list[dict]]:
 
 
 def run_case(dataset, index: int, loaders: list, rest: list, data_root: Path,
-             seed: int) -> dict | None:
+             seed: int) -> dict:
     """One sample through ``loaders`` (the original) and ``loaders + rest`` (the augmented)."""
     from mmengine.dataset import Compose
 
@@ -335,10 +336,11 @@ def build_dataset(config: str | None, data_root: str):
 
 def check(configs: Sequence[str], data_root: str, samples: int = 2, draws: int = 3
           ) -> list[dict]:
-    """Every fixed case and ``draws`` draws of each config's pipeline on ``samples`` samples."""
+    """Every fixed case (on the first config's pipeline, default the BEVDet quickstart's) and
+    ``draws`` draws of each config's own pipeline, on ``samples`` samples."""
     root = Path(data_root)
     out = []
-    cfg, ds_cfg, dataset = build_dataset(configs[0] if configs else None, data_root)
+    _, ds_cfg, dataset = build_dataset(configs[0] if configs else None, data_root)
     loaders, base_rest = _split_pipeline(ds_cfg.pipeline)
     tail = [p for p in base_rest if p['type'] not in ('GaussianLSSImageAug', 'GaussianLSSBEVAug')]
     indices = np.linspace(0, len(dataset) - 1, samples).round().astype(int)
@@ -382,8 +384,10 @@ def table(results: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    p.add_argument('configs', nargs='*', help='detection configs whose training pipelines to '
-                   'check (default: the fixed cases on the BEVDet quickstart pipeline only)')
+    p.add_argument('configs', nargs='*',
+                   help='detection configs whose training pipelines to check; the fixed cases '
+                        "run on the first one's (default: the fixed cases on the BEVDet "
+                        'quickstart pipeline only)')
     p.add_argument('--data-root', required=True,
                    help='synthetic nuScenes written with --write-debug')
     p.add_argument('--samples', type=int, default=2)
