@@ -194,8 +194,8 @@ def test_every_trainable_parameter_gets_a_gradient(path, tiny_nuscenes_root):
 
 
 def _first_views(item: dict, k: int) -> dict:
-    """A packed sample cut to its first ``k`` camera views (images and every per-view
-    metainfo entry): the same model and losses at a fraction of the memory (the 448x800
+    """A packed sample cut to its first ``k`` camera views (images, every per-view
+    metainfo entry and the LiDAR depth target): the same model and losses at a fraction of the memory (the 448x800
     configs need ~11 GB with six views)."""
     img = item['inputs']['img']
     n = img.shape[0]
@@ -205,6 +205,8 @@ def _first_views(item: dict, k: int) -> dict:
                 if isinstance(value, (list, tuple, np.ndarray)) and len(value) == n and
                 key not in ('img_shape', 'pad_shape', 'ori_shape', 'box_type_3d')}
     sample.set_metainfo(per_view)
+    if 'gt_depth' in sample:  # the LiDAR depth target, (N, fH, fW)
+        sample.gt_depth = sample.gt_depth[:k]
     return item
 
 

@@ -9,6 +9,8 @@ Data flow for B samples of N views::
                     AlignConcatNeck)
     cameras         the data samples' metainfo -> :class:`.structures.CameraInputs`
     view_transform  (B, N, C, fH, fW) + cameras -> BEV (B, C_bev, H_bev, W_bev)
+    depth_loss      optional: the view transformer's depth logits against the samples'
+                    LiDAR ``gt_depth`` (B, N, fH, fW) (``GaussianLSSLidarDepth``)
 
 :class:`CameraBEVBase` owns these stages; the segmentor and the detectors differ only in what
 they put on the BEV (a U-Net and segmentation heads; a BEV encoder and a 3D box head).
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+import torch
 from mmdet3d.models import Base3DDetector
 from mmdet3d.registry import MODELS
 from torch import Tensor, nn
@@ -39,17 +42,21 @@ class CameraBEVBase(Base3DDetector):
             the first the backbone's tuple of maps), e.g. ``[mmdet FPN, AlignConcatNeck]``
             as the authors' detector. The first map of the (last) neck's output is used.
         view_transform: view transformer config.
+        depth_loss: optional depth-supervision loss config (``GaussianLSSDepthLoss``): the
+            models then add ``loss_depth`` (:meth:`depth_losses`) and every training sample
+            needs ``gt_depth`` (the ``GaussianLSSLidarDepth`` pipeline stage).
         data_preprocessor: ``Det3DDataPreprocessor`` config (mean/std, bgr_to_rgb).
         init_cfg: mmengine init config.
     """
 
     def __init__(self, img_backbone: dict, img_neck: dict | Sequence[dict],
                  view_transform: dict, data_preprocessor: dict | None = None,
-                 init_cfg: Any = None) -> None:
+                 init_cfg: Any = None, depth_loss: dict | None = None) -> None:
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.img_backbone = MODELS.build(img_backbone)
         self.img_neck = self.build_img_neck(img_neck)
         self.view_transform = MODELS.build(view_transform)
+        self.depth_loss = MODELS.build(depth_loss) if depth_loss is not None else None
 
     @staticmethod
     def build_img_neck(img_neck: dict | Sequence[dict]) -> nn.Module:
@@ -102,6 +109,32 @@ class CameraBEVBase(Base3DDetector):
         """The view transformer's statistics of the last forward, to log with the losses."""
         aux = self.view_transform.last_aux
         return aux.log_values(device) if aux is not None else {}
+
+    def depth_losses(self, batch_data_samples: Sequence) -> dict[str, Tensor]:
+        """``loss_depth`` of the last forward (empty without ``depth_loss``).
+
+        Raises:
+            KeyError: a sample has no ``gt_depth``, or the view transformer keeps no
+                ``depth_logits``.
+        """
+        if self.depth_loss is None:
+            return {}
+        aux = self.view_transform.last_aux
+        logits = getattr(aux, 'depth_logits', None)
+        if logits is None:
+            raise KeyError(f'{type(self).__name__}: depth_loss needs the view transformer to '
+                           f'keep last_aux.depth_logits; {type(self.view_transform).__name__} '
+                           'does not')
+        targets = []
+        for i, sample in enumerate(batch_data_samples):
+            if 'gt_depth' not in sample:
+                raise KeyError(f'{type(self).__name__}: depth_loss is set but data sample {i} '
+                               'has no gt_depth; add LoadPointsFromFile and '
+                               'GaussianLSSLidarDepth to the training pipeline')
+            targets.append(sample.gt_depth)
+        target = torch.stack(targets).to(logits.device)
+        vt = self.view_transform
+        return dict(loss_depth=self.depth_loss(logits, target, vt.depth_bins, vt.depth_range))
 
     def _check_samples(self, batch_data_samples: Sequence | None) -> Sequence:
         if batch_data_samples is None:

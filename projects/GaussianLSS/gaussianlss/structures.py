@@ -197,7 +197,7 @@ class CameraInputs:
 
 @dataclass
 class ViewTransformAux:
-    """What a view transformer's last forward kept (all tensors detached).
+    """What a view transformer's last forward kept (detached, but for ``depth_logits``).
 
     Attributes:
         depth (Tensor[B, N, D, fH, fW]): the depth distributions over the bins.
@@ -215,6 +215,8 @@ class ViewTransformAux:
         depth_var_distribution (Tensor[B, N, fH, fW]): the distribution's variance, unused
             for splatting (``spread='predicted'`` only).
         num_points, num_points_kept: LSS frustum points and those inside the grid.
+        depth_logits (Tensor[B, N, D, fH, fW]): the depth logits, *not* detached: the one
+            field a loss may use (``CameraBEVBase``'s ``depth_loss``).
     """
 
     depth: Tensor
@@ -229,6 +231,7 @@ class ViewTransformAux:
     depth_var_distribution: Tensor | None = None
     num_points: int | None = None
     num_points_kept: int | None = None
+    depth_logits: Tensor | None = None
 
     def log_values(self, device: torch.device | str) -> dict[str, Tensor]:
         """Scalars to log next to the losses (no gradient; keys without ``loss``)."""

@@ -35,6 +35,7 @@ import numpy as np
 __all__ = [
     'BEVGrid', 'image_aug_affine', 'affine3_to_aug4', 'project_points', 'bev_aug_matrix',
     'transform_boxes_bev', 'box_bev_corners', 'check_bev_similarity', 'fill_polygons',
+    'lidar_depth_map',
 ]
 
 
@@ -208,6 +209,48 @@ def project_points(points: np.ndarray, lidar2img: np.ndarray,
                     np.ones_like(depth)], axis=-1)
     out = pix @ np.swapaxes(aug, -1, -2)
     return out[..., :2], depth
+
+
+def lidar_depth_map(points: np.ndarray, lidar2img: np.ndarray, img_aug_matrix: np.ndarray,
+                    lidar_aug_matrix: np.ndarray | None, feature_size: Sequence[int],
+                    stride: Sequence[float], min_depth: float = 1e-3) -> np.ndarray:
+    """Nearest LiDAR depth per feature pixel of every view (BEVDepth's depth target).
+
+    Each point is projected onto every augmented image (:func:`project_points`); a point in
+    front of a camera and inside its ``(fH s_y, fW s_x)`` input falls into feature pixel
+    ``(floor(v / s_y), floor(u / s_x))``, which keeps the smallest depth of its points (the
+    surface the pixel sees, not what lies behind it).
+
+    Args:
+        points: (P, 3+) metres in the *augmented* LiDAR frame (columns beyond 3 ignored).
+        lidar2img: (N, 4, 4) ``cam2img @ lidar2cam``. img_aug_matrix: (N, 4, 4).
+        lidar_aug_matrix: (4, 4) BEV augmentation the points went through, or None.
+        feature_size: ``(fH, fW)``. stride: ``(s_y, s_x)`` image pixels per feature pixel.
+        min_depth: smallest camera depth kept, metres.
+
+    Returns:
+        (N, fH, fW) float32 metres, 0 where no point falls.
+    """
+    l2i = np.asarray(lidar2img, np.float64)
+    aug = np.asarray(img_aug_matrix, np.float64)
+    if l2i.ndim != 3 or l2i.shape[1:] != (4, 4) or aug.shape != l2i.shape:
+        raise ValueError(f'lidar2img and img_aug_matrix must be (N, 4, 4), got {l2i.shape} and '
+                         f'{aug.shape}')
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f'points must be (P, 3+), got {pts.shape}')
+    f_h, f_w = int(feature_size[0]), int(feature_size[1])
+    s_y, s_x = float(stride[0]), float(stride[1])
+    uv, depth = project_points(pts[:, :3], l2i, aug, lidar_aug_matrix)  # (N, P, 2), (N, P)
+    keep = (depth > min_depth) & (uv[..., 0] >= 0) & (uv[..., 0] < f_w * s_x) & \
+        (uv[..., 1] >= 0) & (uv[..., 1] < f_h * s_y)
+    view, idx = np.nonzero(keep)
+    col = (uv[view, idx, 0] / s_x).astype(np.int64)
+    row = (uv[view, idx, 1] / s_y).astype(np.int64)
+    out = np.full(len(l2i) * f_h * f_w, np.inf)
+    np.minimum.at(out, (view * f_h + row) * f_w + col, depth[view, idx])
+    out[np.isinf(out)] = 0.0
+    return out.reshape(len(l2i), f_h, f_w).astype(np.float32)
 
 
 def bev_aug_matrix(rotation: float = 0.0, scale: float = 1.0,

@@ -180,14 +180,15 @@ class GaussianLSSBEVDet(CameraBEVBase):
                  bev_neck: dict | None = None, seg_decoder: dict | None = None,
                  seg_head: dict | None = None, data_preprocessor: dict | None = None,
                  train_cfg: dict | None = None, test_cfg: dict | None = None,
-                 init_cfg: Any = None) -> None:
+                 init_cfg: Any = None, depth_loss: dict | None = None) -> None:
         if bev_neck is not None and bev_backbone is None:
             raise ValueError('GaussianLSSBEVDet: bev_neck needs a bev_backbone (the neck reads '
                              'the multi-scale maps of the backbone)')
         if seg_decoder is not None and seg_head is None:
             raise ValueError('GaussianLSSBEVDet: seg_decoder given without seg_head')
         super().__init__(img_backbone, img_neck, view_transform,
-                         data_preprocessor=data_preprocessor, init_cfg=init_cfg)
+                         data_preprocessor=data_preprocessor, init_cfg=init_cfg,
+                         depth_loss=depth_loss)
         self.bev_backbone = MODELS.build(bev_backbone) if bev_backbone is not None else None
         self.bev_neck = MODELS.build(bev_neck) if bev_neck is not None else None
         bbox_head = dict(bbox_head)
@@ -288,7 +289,8 @@ class GaussianLSSBEVDet(CameraBEVBase):
     # -- modes ------------------------------------------------------------------------------
     def loss(self, batch_inputs_dict: dict, batch_data_samples: Sequence,
              **kwargs) -> dict[str, Tensor]:
-        """Losses of the detection head (and of the segmentation head), plus logged
+        """Losses of the detection head (and of the segmentation head, and ``loss_depth``
+        with ``depth_loss``), plus logged
         view-transformer statistics (keys without ``loss``, no gradient)."""
         for i, s in enumerate(batch_data_samples):
             if 'gt_instances_3d' not in s:
@@ -304,6 +306,7 @@ class GaussianLSSBEVDet(CameraBEVBase):
                 raise KeyError(f'GaussianLSSBEVDet: detection and segmentation losses share '
                                f'the names {clash}')
             losses.update(seg_losses)
+        losses.update(self.depth_losses(batch_data_samples))
         losses.update(self.view_transform_log_values(bev.device))
         return losses
 

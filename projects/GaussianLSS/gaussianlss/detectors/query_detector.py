@@ -65,7 +65,7 @@ class GaussianLSSBEVFormerDet(GaussianLSSBEVDet):
                  bev_neck: dict | None = None, seg_decoder: dict | None = None,
                  seg_head: dict | None = None, data_preprocessor: dict | None = None,
                  train_cfg: dict | None = None, test_cfg: dict | None = None,
-                 init_cfg: Any = None) -> None:
+                 init_cfg: Any = None, depth_loss: dict | None = None) -> None:
         head = copy.deepcopy(dict(bbox_head) if bbox_head is not None else DEFAULT_QUERY_HEAD)
         bev_range = view_transform.get('bev_range')
         if 'in_channels' not in head:
@@ -81,7 +81,8 @@ class GaussianLSSBEVFormerDet(GaussianLSSBEVDet):
                          view_transform=view_transform, bbox_head=head,
                          bev_backbone=bev_backbone, bev_neck=bev_neck, seg_decoder=seg_decoder,
                          seg_head=seg_head, data_preprocessor=data_preprocessor,
-                         train_cfg=train_cfg, test_cfg=test_cfg, init_cfg=init_cfg)
+                         train_cfg=train_cfg, test_cfg=test_cfg, init_cfg=init_cfg,
+                         depth_loss=depth_loss)
         built_range = getattr(self.view_transform, 'bev_range', None)
         head_range = getattr(self.bbox_head, 'point_cloud_range', None)
         if built_range is not None and head_range is not None:

@@ -46,9 +46,11 @@ class GaussianLSSSegmentor(CameraBEVBase):
     def __init__(self, img_backbone: dict, img_neck: dict, view_transform: dict,
                  bev_head: dict, bev_decoder: dict | None = None,
                  data_preprocessor: dict | None = None, train_cfg: dict | None = None,
-                 test_cfg: dict | None = None, init_cfg=None) -> None:
+                 test_cfg: dict | None = None, init_cfg=None,
+                 depth_loss: dict | None = None) -> None:
         super().__init__(img_backbone, img_neck, view_transform,
-                         data_preprocessor=data_preprocessor, init_cfg=init_cfg)
+                         data_preprocessor=data_preprocessor, init_cfg=init_cfg,
+                         depth_loss=depth_loss)
         self.bev_decoder = MODELS.build(bev_decoder) if bev_decoder is not None else None
         self.bev_head = MODELS.build(bev_head)
         self.train_cfg = train_cfg
@@ -76,6 +78,7 @@ class GaussianLSSSegmentor(CameraBEVBase):
         """
         preds = self._forward(batch_inputs_dict, batch_data_samples)
         losses = self.bev_head.loss(preds, batch_data_samples)
+        losses.update(self.depth_losses(batch_data_samples))
         losses.update(self.view_transform_log_values(next(iter(losses.values())).device))
         return losses
 

@@ -521,4 +521,5 @@ class GaussianLSSTransform(ViewTransformBase):
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
         feats = self.embed(feats, probs, rays)
         bev = self.splat(feats, probs, opacity, rays, *extent)
+        self.last_aux.depth_logits = logits
         return self.to_output_layout(self.post_render(bev))

@@ -181,4 +181,6 @@ class LSSBaselineTransform(ViewTransformBase):
                                       img_aug_matrix, lidar_aug_matrix, metas, cameras)
         logits, ctx = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
-        return self.to_output_layout(self.post_render(self.pool(probs, ctx, rays)))
+        bev = self.pool(probs, ctx, rays)
+        self.last_aux.depth_logits = logits
+        return self.to_output_layout(self.post_render(bev))

@@ -12,6 +12,8 @@ Output of :class:`PackGaussianLSSInputs` (per sample)::
           .offset     (2G, H, W) float32 pixels, channel 2g = x/column, 2g+1 = y/row of group g
           .visibility (G, H, W) int64 (0 outside objects, else nuScenes token 1-4)
           .map        (L, H, W) float32 {0, 1}        layers: metainfo['bev_map_layers']
+      .gt_depth                        (N, fH, fW) float32 metres, 0 = no LiDAR point
+                                       (with GaussianLSSLidarDepth)
       .metainfo: cam2img, lidar2cam, lidar2img, cam2lidar, img_aug_matrix (N, 4, 4),
                  lidar_aug_matrix (4, 4) as float64 numpy, plus the keys of ``meta_keys``.
 """
@@ -88,4 +90,9 @@ class PackGaussianLSSInputs(Pack3DDetInputs):
             if len(set(shapes.values())) != 1:
                 raise ValueError(f'BEV targets and map layers must share one grid, got {shapes}')
             packed['data_samples'].gt_bev = PixelData(**fields)
+        if 'gt_depth' in results:
+            depth = np.ascontiguousarray(results['gt_depth'], np.float32)
+            if depth.ndim != 3:
+                raise ValueError(f"results['gt_depth'] must be (N, fH, fW), got {depth.shape}")
+            packed['data_samples'].gt_depth = torch.from_numpy(depth)
         return packed
