@@ -85,11 +85,43 @@ def test_missing_pretrained_weights_say_how_to_get_them(tmp_path):
     with pytest.raises(RuntimeError) as err:
         backbone.init_weights()
     msg = str(err.value)
-    assert "pretrained weights of timm 'tf_efficientnet_b4' could not be loaded" in msg
+    assert "pretrained weights of timm 'tf_efficientnet_b4.aa_in1k' could not be loaded" in msg
+    assert "timm.create_model('tf_efficientnet_b4.aa_in1k', pretrained=True)" in msg
     assert 'model.img_backbone.checkpoint=PATH' in msg
     assert 'model.img_backbone.pretrained=False' in msg
     with pytest.raises(FileNotFoundError, match='checkpoint .*absent.pth not found'):
         _backbone(checkpoint=str(tmp_path / 'absent.pth')).init_weights()
+
+
+def test_init_weights_asks_timm_for_the_tagged_weights(monkeypatch):
+    """The pretrained config ``init_weights`` hands timm's loader is the ``aa_in1k`` one (the
+    authors' AutoAugment weights); without the tag timm would pick Noisy-Student. The loader is
+    replaced, so nothing is downloaded."""
+    import timm.models._builder as builder
+
+    seen = []
+
+    def fake_load(model, pretrained_cfg=None, **kwargs):
+        seen.append(pretrained_cfg)
+        raise OSError('no download in tests')
+
+    monkeypatch.setattr(builder, 'load_pretrained', fake_load)
+    backbone = _backbone()
+    assert backbone.pretrained_tag == 'aa_in1k'
+    with pytest.raises(RuntimeError, match='no download in tests'):
+        backbone.init_weights()
+    assert [c['tag'] for c in seen] == ['aa_in1k']
+    seen.clear()
+    untagged = _backbone(model_name='tf_efficientnet_b4')
+    assert untagged.pretrained_tag == 'ns_jft_in1k'  # timm 1.0's default: not the authors'
+    with pytest.raises(RuntimeError):
+        untagged.init_weights()
+    assert [c['tag'] for c in seen] == ['ns_jft_in1k']
+
+
+def test_unknown_pretrained_tag_is_refused():
+    with pytest.raises(ValueError, match="no pretrained tag 'aa_in21k' for 'tf_efficientnet_b4'"):
+        _backbone(model_name='tf_efficientnet_b4.aa_in21k')
 
 
 def test_random_init_on_purpose_reads_nothing(tmp_path):

@@ -228,10 +228,43 @@ def test_nuscenes_configs_start_from_pretrained_backbones_and_quickstarts_do_not
             assert backbone.pretrained is False and backbone.get('checkpoint') is None, path.name
         elif backbone.type == 'GaussianLSSTimmBackbone':
             assert backbone.pretrained is True, path.name
-            assert backbone.model_name == 'tf_efficientnet_b4', path.name
+            assert backbone.model_name == 'tf_efficientnet_b4.aa_in1k', path.name
         else:
             assert backbone.init_cfg.type == 'GaussianLSSPretrained', path.name
             assert backbone.init_cfg.checkpoint, path.name
+
+
+_EFFB4_PRETRAINED = [p for p in CONFIGS if 'quickstart' not in p.parts and (
+    lambda b: b.type == 'GaussianLSSTimmBackbone' and b.pretrained is True
+    and b.model_name.partition('.')[0] == 'tf_efficientnet_b4')(
+        Config.fromfile(str(p)).model.img_backbone)]
+
+
+def test_effb4_configs_exist():
+    names = {p.name for p in _EFFB4_PRETRAINED}
+    assert 'gaussianlss_effb4_224x480_vehicle_official.py' in names
+    assert 'gaussianlss_effb4_224x480_vehicle.py' in names
+
+
+@pytest.mark.parametrize('path', _EFFB4_PRETRAINED, ids=lambda p: p.stem)
+def test_effb4_configs_resolve_the_authors_imagenet_weights(path):
+    """Every nuScenes config with a pretrained tf_efficientnet_b4 makes timm resolve the
+    AutoAugment ImageNet weights (``aa_in1k``, the TensorFlow checkpoint efficientnet_pytorch's
+    ``from_pretrained`` ports), not timm's default tag (Noisy-Student ``ns_jft_in1k``). The
+    pretrained config is the one timm attaches to the model it builds; building downloads
+    nothing (the backbone loads weights only in ``init_weights``)."""
+    from mmdet3d.registry import MODELS
+
+    cfg = Config.fromfile(str(path)).model.img_backbone
+    key = repr(cfg)
+    if key not in _BACKBONES:
+        _BACKBONES[key] = MODELS.build(copy.deepcopy(cfg))
+    backbone = _BACKBONES[key]
+    resolved = backbone.model.pretrained_cfg
+    assert backbone.pretrained_tag == 'aa_in1k', path.name
+    assert resolved['tag'] == 'aa_in1k', path.name
+    assert resolved['hf_hub_id'] == 'timm/tf_efficientnet_b4.aa_in1k', path.name
+    assert resolved['url'].endswith('/tf_efficientnet_b4_aa-818f208c.pth'), path.name
 
 
 def _trainable(module) -> int:

@@ -4,8 +4,10 @@
 # 2 bottlenecks, 1x1; depth 1-61 m, 64 bins, k = 0.5, BEV 50/100/200 fused) -> U-Net (one
 # bottleneck per level) -> vehicle segmentation, centerness (L2, x2), offset (L1, x0.1) heads.
 # Backbone as the authors' (efficientnet_pytorch B4, timm's tf_efficientnet_b4 block for block):
-# ImageNet weights (timm's tf_efficientnet_b4.aa_in1k, a port of the same TensorFlow checkpoint)
-# loaded when training starts, from timm's Hugging Face cache or a download; offline, give
+# their ImageNet AutoAugment weights, timm's tf_efficientnet_b4.aa_in1k (a port of the same
+# TensorFlow checkpoint), selected by the tag in model_name: without it timm 1.0 would load its
+# default tag for tf_efficientnet_b4, the Noisy-Student ns_jft_in1k weights. Loaded when
+# training starts, from timm's Hugging Face cache or a download; offline, give
 # model.img_backbone.checkpoint=PATH, or pretrained=False to train from random weights.
 # BN momentum 0.01, drop-connect 0.2 x idx / 22 (timm spreads drop_path_rate over all 32
 # blocks), "same" padding fixed as for a 380 x 380 input.
@@ -14,7 +16,7 @@ model = dict(
     data_preprocessor=dict(
         type='Det3DDataPreprocessor',
         mean=[123.675, 116.28, 103.53], std=[58.395, 57.12, 57.375], bgr_to_rgb=True),
-    img_backbone=dict(type='GaussianLSSTimmBackbone', model_name='tf_efficientnet_b4',
+    img_backbone=dict(type='GaussianLSSTimmBackbone', model_name='tf_efficientnet_b4.aa_in1k',
                       out_indices=(2, 3), pretrained=True, checkpoint=None, bn_momentum=0.01,
                       drop_path_rate=0.2 * 32 / 22, same_padding_input_size=380),
     img_neck=dict(type='AlignConcatNeck', in_channels=[56, 160], out_channels=216,

@@ -13,6 +13,13 @@ training; building a model from a config never reads or downloads anything):
   a local copy). When they cannot be had, ``init_weights`` raises an error that says how to get
   them, or how to train from random weights on purpose (``pretrained=False``).
 
+``model_name`` may carry a timm pretrained tag, ``'arch.tag'``: timm then uses that tag's
+weights. Without a tag timm picks the architecture's default tag, which for
+``tf_efficientnet_b4`` (timm 1.0) is the Noisy-Student ``ns_jft_in1k`` checkpoint, not the
+authors' weights: the configs therefore name ``'tf_efficientnet_b4.aa_in1k'``.
+``pretrained_tag`` is the tag timm resolved (read from the model's ``pretrained_cfg``; building
+never downloads).
+
 The authors' backbone is ``efficientnet_pytorch``'s ``EfficientNet.from_pretrained
 ('efficientnet-b4')`` cut after block 21. timm's ``tf_efficientnet_b4`` is the same network
 (block for block, tensor for tensor; ``tools/convert_official_checkpoint.py`` maps one onto the
@@ -159,7 +166,8 @@ class GaussianLSSTimmBackbone(BaseModule):
 
     Args:
         model_name: timm model name, e.g. ``'tf_efficientnet_b4'`` (the authors' network),
-            ``'efficientnet_b4'``, ``'regnetx_002'``, ``'resnet18'``.
+            ``'efficientnet_b4'``, ``'regnetx_002'``, ``'resnet18'``, optionally with a timm
+            pretrained tag: ``'tf_efficientnet_b4.aa_in1k'`` (the authors' weights).
         out_indices: timm feature levels to return (e.g. ``(2, 3)``: strides 8 and 16).
         pretrained: load timm's pretrained weights of ``model_name`` in ``init_weights`` when
             no ``checkpoint`` is given (see the module docstring); False: random weights.
@@ -196,8 +204,13 @@ class GaussianLSSTimmBackbone(BaseModule):
                              'or as init_cfg Pretrained, not two different files')
         self.checkpoint = checkpoint or pretrained_path
         self.pretrained = bool(pretrained)
-        if model_name not in timm.list_models():
-            raise ValueError(f'GaussianLSSTimmBackbone: unknown timm model {model_name!r}')
+        arch, _, tag = model_name.partition('.')
+        if arch not in timm.list_models():
+            raise ValueError(f'GaussianLSSTimmBackbone: unknown timm model {arch!r}')
+        if tag and model_name not in timm.list_pretrained(model_name):
+            raise ValueError(
+                f'GaussianLSSTimmBackbone: timm has no pretrained tag {tag!r} for {arch!r} '
+                f'(its tags: {[n.partition(".")[2] for n in timm.list_pretrained(arch + ".*")]})')
         kwargs = dict(timm_kwargs)
         if drop_path_rate:
             kwargs['drop_path_rate'] = drop_path_rate
@@ -214,6 +227,9 @@ class GaussianLSSTimmBackbone(BaseModule):
                                  f'models with "same" padding (timm tf_*), {model_name!r} has '
                                  f'none')
         self.model_name = model_name
+        # the tag of the weights pretrained=True loads (timm's default for the architecture when
+        # model_name has none); resolved by timm without downloading anything
+        self.pretrained_tag = (getattr(self.model, 'pretrained_cfg', None) or {}).get('tag')
         self.out_indices = tuple(out_indices)
         self.out_channels = tuple(self.model.feature_info.channels())
         self.strides = tuple(self.model.feature_info.reduction())
@@ -244,7 +260,7 @@ class GaussianLSSTimmBackbone(BaseModule):
             raise RuntimeError(
                 f'GaussianLSSTimmBackbone: the pretrained weights of timm {self.model_name!r} '
                 f'could not be loaded ({type(exc).__name__}: {exc}); '
-                + _WEIGHTS_HINT.format(name=self.model_name)) from exc
+                + _WEIGHTS_HINT.format(name=self._tagged_name())) from exc
         _truncate_after_last_output(source)
         # same parameter names as self.model: the static-padding convs keep weight and bias
         self.model.load_state_dict(source.state_dict(), strict=True)
@@ -252,12 +268,17 @@ class GaussianLSSTimmBackbone(BaseModule):
             f'GaussianLSSTimmBackbone: loaded timm\'s pretrained {self.model_name} '
             f'({source.pretrained_cfg.get("tag") or source.pretrained_cfg.get("architecture")})')
 
+    def _tagged_name(self) -> str:
+        """``model_name`` with the pretrained tag timm resolved, for the download hint."""
+        arch = self.model_name.partition('.')[0]
+        return f'{arch}.{self.pretrained_tag}' if self.pretrained_tag else self.model_name
+
     def _load_checkpoint(self) -> None:
         import os.path as osp
         if not osp.isfile(self.checkpoint):
             raise FileNotFoundError(
                 f'GaussianLSSTimmBackbone: checkpoint {self.checkpoint} not found; '
-                + _WEIGHTS_HINT.format(name=self.model_name))
+                + _WEIGHTS_HINT.format(name=self._tagged_name()))
         ckpt = torch.load(self.checkpoint, map_location='cpu')
         state = _extract_state_dict(ckpt, self.checkpoint)
         own = self.model.state_dict()
