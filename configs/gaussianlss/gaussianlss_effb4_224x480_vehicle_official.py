@@ -9,9 +9,12 @@ _base_ = [
     '../_base_/datasets/nuscenes_bev_vehicle.py', '../_base_/models/gaussianlss_effb4.py',
     '../_base_/schedules/adamw_onecycle_360k_official.py', '../_base_/default_runtime.py'
 ]
-# one render; the decoder in their BEV row order (front first), so that their checkpoints
-# convert exactly (tools/convert_official_checkpoint.py)
-model = dict(view_transform=dict(bev_scales=(200, )), bev_decoder=dict(flip_rows=True))
+# one render; their gradient on the Gaussian means (their CUDA backward's 0.5 W / 0.5 H
+# screen-space factor, x 100 on the 200 x 200 grid; docs/reproduction.md); the decoder in their
+# BEV row order (front first), so that their checkpoints convert exactly
+# (tools/convert_official_checkpoint.py)
+model = dict(view_transform=dict(bev_scales=(200, ), mean_grad='authors'),
+             bev_decoder=dict(flip_rows=True))
 default_hooks = dict(
     checkpoint=dict(by_epoch=False, interval={{_base_.val_interval}}, max_keep_ckpts=3,
                     save_best='vehicle/iou_max', rule='greater'),

@@ -267,6 +267,26 @@ def test_effb4_configs_resolve_the_authors_imagenet_weights(path):
     assert resolved['url'].endswith('/tf_efficientnet_b4_aa-818f208c.pth'), path.name
 
 
+OFFICIAL = [p for p in CONFIGS if '_official' in p.stem]
+
+
+def test_official_configs_take_the_authors_mean_gradient_and_the_others_the_exact_one():
+    """The authors' rasterizer multiplies the gradient of the Gaussian means by 0.5 W / 0.5 H
+    (their backward.cu): every ``_official`` config with Gaussians asks for it
+    (``mean_grad='authors'``), every other config keeps the exact gradient."""
+    official = 0
+    for path in CONFIGS:
+        vt = Config.fromfile(str(path)).model.view_transform
+        if vt.type != 'GaussianLSSTransform':
+            continue
+        if path in OFFICIAL:
+            assert vt.mean_grad == 'authors', path.name
+            official += 1
+        else:
+            assert vt.get('mean_grad', 'exact') == 'exact', path.name
+    assert official >= 5  # vehicle, vis, map, pedestrian; detection nuScenes, mini, mini CPU
+
+
 def _trainable(module) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 

@@ -410,3 +410,115 @@ def test_bev_layout_xy_is_the_transposed_grid_for_bevfusion_heads():
     assert np.unravel_index(out_xy[0, 0].argmax().item(), (200, 100)) == (c, r)
     with pytest.raises(ValueError, match='bev_layout'):
         GaussianLSSTransform(4, 2, image_size=NET_SIZE, bev_layout='hw')
+
+
+# --- mean_grad='authors': the authors' CUDA backward's factor on the means' gradient --------
+# their backward.cu: ddelx_dx = 0.5 * W on x (the column), ddely_dy = 0.5 * H on y (the row);
+# two renders with H != W, so a factor on the wrong axis or of the wrong render fails
+AUTHORS_FACTORS = {(20, 30): (15.0, 10.0), (40, 60): (30.0, 20.0)}
+
+
+def _run_recorded(m, x, metas, monkeypatch, detach_means=False):
+    """Forward + backward of ``m`` recording the gradient of every tensor around each render:
+    the means and covariances ``ray_gaussians_bev`` returns (before the selection and the
+    scaling) and the four inputs of the op."""
+    from projects.GaussianLSS.gaussianlss.view_transforms import gaussian_lss as glss
+
+    rec = []
+    orig_bev, orig_raster = glss.ray_gaussians_bev, glss.rasterize_bev_gaussians
+
+    def hook(entry, key, t):
+        if t.requires_grad:
+            t.register_hook(lambda g: entry.__setitem__(key, g.clone()))
+
+    def bev(rays, mean, var, k, bev_range, size, dilation):
+        means, covs = orig_bev(rays, mean, var, k, bev_range, size, dilation)
+        if detach_means:  # only the covariances carry gradient to the depth branch
+            means = means.detach()
+        entry = dict(size=tuple(size))
+        rec.append(entry)
+        hook(entry, 'means', means)
+        hook(entry, 'covs', covs)
+        return means, covs
+
+    def raster(means, covs, feats, opac, batch_ids, b, h, w, blend):
+        entry = rec[-1]
+        assert entry['size'] == (h, w)
+        for key, t in (('op_means', means), ('op_covs', covs), ('op_feats', feats),
+                       ('op_opac', opac)):
+            hook(entry, key, t)
+        return orig_raster(means, covs, feats, opac, batch_ids, b, h, w, blend)
+
+    monkeypatch.setattr(glss, 'ray_gaussians_bev', bev)
+    monkeypatch.setattr(glss, 'rasterize_bev_gaussians', raster)
+    m.zero_grad()
+    x = x.detach().clone().requires_grad_(True)
+    out = m(x, metas=metas)
+    (out * torch.linspace(-1, 1, out.numel(), dtype=out.dtype).view_as(out)).sum().backward()
+    monkeypatch.setattr(glss, 'ray_gaussians_bev', orig_bev)
+    monkeypatch.setattr(glss, 'rasterize_bev_gaussians', orig_raster)
+    grads = {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}
+    return out.detach(), rec, grads, x.grad
+
+
+def test_authors_mean_grad_scales_exactly_the_means_gradient_per_render(monkeypatch):
+    metas = make_metas(2, 2, img_aug='random', bev_aug=True)
+    m = GaussianLSSTransform(8, 4, bev_scales=tuple(AUTHORS_FACTORS), **SMALL).double()
+    x = torch.randn(2, 2, 8, 4, 8, dtype=torch.float64)
+    assert m.mean_grad == 'exact'  # the default
+    out0, rec0, grads0, xg0 = _run_recorded(m, x, metas, monkeypatch)
+    m.mean_grad = 'authors'
+    out1, rec1, grads1, xg1 = _run_recorded(m, x, metas, monkeypatch)
+
+    assert torch.equal(out0, out1)  # the forward is bit-identical
+    assert [e['size'] for e in rec1] == list(AUTHORS_FACTORS)
+    for e0, e1 in zip(rec0, rec1):
+        # what the op hands back is the same: the factor is applied above it
+        for key in ('op_means', 'op_covs', 'op_feats', 'op_opac'):
+            assert torch.equal(e0[key], e1[key]), (e0['size'], key)
+        # the covariances' gradient is untouched, the means' one is the factor times it
+        assert torch.equal(e0['covs'], e1['covs']), e0['size']
+        fx, fy = AUTHORS_FACTORS[e0['size']]
+        g0, g1 = e0['means'], e1['means']
+        assert g0[..., 0].abs().max() > 0 and g0[..., 1].abs().max() > 0
+        assert torch.equal(g1[..., 0], g0[..., 0] * fx), e0['size']
+        assert torch.equal(g1[..., 1], g0[..., 1] * fy), e0['size']
+    # what does not depend on the means is bit-identical; the depth branch (which places the
+    # means) and the input get a different gradient
+    for name, g in grads0.items():
+        if not name.startswith('depth_branch'):
+            assert torch.equal(g, grads1[name]), name
+    assert not torch.equal(grads0['depth_branch.0.conv.weight'],
+                           grads1['depth_branch.0.conv.weight'])
+    assert not torch.equal(xg0, xg1)
+
+    # with the means cut off, the depth branch learns only through the covariances: then
+    # every gradient, the input's included, is bit-identical with and without the option
+    m.mean_grad = 'exact'
+    _, rec2, grads2, xg2 = _run_recorded(m, x, metas, monkeypatch, detach_means=True)
+    m.mean_grad = 'authors'
+    _, rec3, grads3, xg3 = _run_recorded(m, x, metas, monkeypatch, detach_means=True)
+    assert all('means' not in e for e in rec2 + rec3)
+    assert grads2.keys() == grads3.keys() == grads0.keys()
+    for name, g in grads2.items():
+        assert torch.equal(g, grads3[name]), name
+    assert torch.equal(xg2, xg3)
+    assert grads2['depth_branch.0.conv.weight'].abs().max() > 0
+
+
+def test_scale_grad_and_the_authors_factors():
+    from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import (
+        authors_mean_grad_factors, scale_grad)
+
+    assert authors_mean_grad_factors((200, 200)) == (100.0, 100.0)
+    assert authors_mean_grad_factors((20, 30)) == (15.0, 10.0)  # (x: 0.5 W, y: 0.5 H)
+    x = torch.randn(5, 2, requires_grad=True)
+    y = scale_grad(x, (3.0, -0.5))
+    assert torch.equal(y, x)
+    g = torch.randn(5, 2)
+    y.backward(g)
+    assert torch.equal(x.grad, g * torch.tensor([3.0, -0.5]))
+    with pytest.raises(ValueError, match='scale needs 2 entries'):
+        scale_grad(x, (1.0, ))
+    with pytest.raises(ValueError, match="mean_grad must be one of"):
+        GaussianLSSTransform(4, 2, bev_scales=(20, ), mean_grad='ndc', **SMALL)

@@ -48,7 +48,47 @@ from ..structures import CameraInputs, ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
 __all__ = ['GaussianLSSTransform', 'depth_moments', 'point_set_gaussians', 'ray_gaussians',
-           'gaussians_to_bev', 'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions']
+           'gaussians_to_bev', 'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions',
+           'scale_grad', 'authors_mean_grad_factors']
+
+
+class _ScaleGrad(torch.autograd.Function):
+    """Identity forward; the backward multiplies the incoming gradient by ``scale``."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, scale: Tensor) -> Tensor:  # type: ignore[override]
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:  # type: ignore[override]
+        return grad * ctx.scale.to(grad), None
+
+
+def scale_grad(x: Tensor, scale: Sequence[float]) -> Tensor:
+    """``x`` unchanged in the forward (the same values: a view of ``x``); in the backward the
+    gradient reaching ``x`` is the incoming one times ``scale`` along the last dimension
+    (``scale`` has one entry per entry of that dimension)."""
+    if len(scale) != x.shape[-1]:
+        raise ValueError(f'scale needs {x.shape[-1]} entries (the last dimension of x), got '
+                         f'{len(scale)}')
+    return _ScaleGrad.apply(x, torch.tensor([float(v) for v in scale], dtype=x.dtype,
+                                            device=x.device))
+
+
+def authors_mean_grad_factors(grid_size: Sequence[int]) -> tuple[float, float]:
+    """The factors the authors' CUDA backward puts on the gradient of the BEV means.
+
+    Their rasterizer (3D Gaussian splatting's, with the projection replaced by the BEV matrix
+    in ``forward.cu``) keeps the factor ``d pixel / d NDC`` of the screen-space mean gradient:
+    ``ddelx_dx = 0.5 * W`` on x (the column) and ``ddely_dy = 0.5 * H`` on y (the row),
+    ``backward.cu`` L270-273 and L356-358 of ``model/diff-gaussian-rasterization/
+    cuda_rasterizer/`` in HCIS-Lab/GaussianLSS (and GaussianLSS-3D-Detection), although their
+    means are already BEV pixels. For a ``(H, W)`` grid: ``(0.5 * W, 0.5 * H)``, in the op's
+    (x = column, y = row) order.
+    """
+    h, w = grid_size
+    return 0.5 * float(w), 0.5 * float(h)
 
 
 def depth_moments(depth_probs: Tensor, depth_bins: Tensor) -> tuple[Tensor, Tensor]:
@@ -260,6 +300,14 @@ class GaussianLSSTransform(ViewTransformBase):
         bev_convs: None (default) or odd kernel sizes of convolutions on the fused BEV map,
             ``(7, 3)`` for the authors' detector's post-render stack; see
             :class:`.common.ViewTransformBase`.
+        mean_grad: the gradient the BEV means of the Gaussians get from the splatting.
+            ``'exact'`` (default): the op's exact derivative (pixel units). ``'authors'``: that
+            gradient times ``0.5 * W`` on x (the column) and ``0.5 * H`` on y (the row) of each
+            render's ``(H, W)`` grid, as the authors' CUDA backward computes it
+            (:func:`authors_mean_grad_factors`; x 100 on a 200 x 200 grid): applied to the
+            means right before each render by :func:`scale_grad`, so the forward and the
+            gradients of features, opacities and covariances (and what reaches the depth
+            branch through the covariances) stay exactly as with ``'exact'``.
 
     Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` is a
     :class:`..structures.ViewTransformAux` (detached): ``opacity``, ``depth``, ``depth_mean``,
@@ -270,6 +318,7 @@ class GaussianLSSTransform(ViewTransformBase):
     """
 
     SPREADS = ('uncertainty', 'predicted')
+    MEAN_GRADS = ('exact', 'authors')
 
     def __init__(self, in_channels: int, out_channels: int = 128,
                  image_size: Sequence[int] | None = None,
@@ -286,7 +335,11 @@ class GaussianLSSTransform(ViewTransformBase):
                  init_cfg: Any = None, bev_layout: str = 'yx',
                  spread: str = 'uncertainty', ray_embedding: dict | None = None,
                  position_embedding: dict | None = None,
-                 bev_convs: Sequence[int] | None = None) -> None:
+                 bev_convs: Sequence[int] | None = None, mean_grad: str = 'exact') -> None:
+        if mean_grad not in self.MEAN_GRADS:
+            raise ValueError(f"mean_grad must be one of {self.MEAN_GRADS} ('exact': the "
+                             f"op's derivative; 'authors': x 0.5 W / 0.5 H per render, as "
+                             f"the authors' CUDA backward), got {mean_grad!r}")
         if spread not in self.SPREADS:
             raise ValueError(f"spread must be one of {self.SPREADS} ('uncertainty': the depth "
                              f"distribution's standard deviation, the paper's method; "
@@ -312,6 +365,7 @@ class GaussianLSSTransform(ViewTransformBase):
         self.opacity_prior = None if opacity_prior is None else float(opacity_prior)
         self.blend = blend
         self.spread = spread
+        self.mean_grad = mean_grad
         if len(branch_conv_bias) != 3:
             raise ValueError(f'branch_conv_bias must be 3 booleans (feature, depth, opacity '
                              f'branch), got {branch_conv_bias!r}')
@@ -465,8 +519,11 @@ class GaussianLSSTransform(ViewTransformBase):
         for size in self.bev_sizes:  # a handful of scales, not a hot loop
             means, covs = ray_gaussians_bev(rays, mean, var, self.error_tolerance,
                                             self.bev_range, size, self.cov_dilation)
+            means = means.reshape(-1, 2).index_select(0, idx).contiguous()
+            if self.mean_grad == 'authors':
+                means = scale_grad(means, authors_mean_grad_factors(size))
             maps.append(rasterize_bev_gaussians(
-                means.reshape(-1, 2).index_select(0, idx).contiguous(),
+                means,
                 covs.reshape(-1, 3).index_select(0, idx).contiguous(),
                 feats.contiguous(), opac_k.contiguous(), batch_ids, b, size[0], size[1],
                 self.blend))
