@@ -56,12 +56,14 @@ model = dict(
     # their GaussianLSSTransformerEncoder: depth 1-61 m in 64 bins, one Conv3x3 (bias) + BN +
     # ReLU + 1x1 per branch, ray / position embeddings added to the Gaussians' features, one
     # 200 x 200 render (0.5 m), Conv7x7 + Conv3x3 after it (docs/reproduction.md); their
-    # rasterizer's gradient on the means (x 0.5 W / 0.5 H = 100, their backward.cu)
+    # rasterizer's gradient on the means (x 0.5 W / 0.5 H = 100, their backward.cu); PyTorch's
+    # default initialisation of the convs, as their plain nn.Conv2d layers
     view_transform=dict(
         type='GaussianLSSTransform', in_channels=2 * fpn_channels, out_channels=embed_dims,
         image_size=image_size, depth_range=(1.0, 61.0), num_depth_bins=64,
         error_tolerance=0.5, opacity_threshold=0.01, bev_range=bev_range, bev_scales=(200,),
-        mid_channels=256, mean_grad='authors', **_base_.detection_lifting),
+        mid_channels=256, mean_grad='authors', conv_init='pytorch',
+        **_base_.detection_lifting),
     bbox_head=dict(_base_.sparse_query_head, in_channels=embed_dims,
                    point_cloud_range=point_cloud_range),
     # None: the head keeps its own matching cost (focal x2 + code-weighted L1 x0.25 over all

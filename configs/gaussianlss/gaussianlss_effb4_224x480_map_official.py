@@ -23,7 +23,7 @@ val_dataloader = dict(dataset=dict(pipeline=test_pipeline))
 test_dataloader = val_dataloader
 model = dict(bev_head=dict(
     _delete_=True, type='GaussianLSSBEVSegHead', in_channels=128, groups=(),
-    map_layers=map_layers, map_towers='per_layer', seg_prior=None,
+    map_layers=map_layers, map_towers='per_layer', seg_prior=None, conv_init='pytorch',
     loss_map=dict(type='GaussianLSSFocalLoss', alpha=-1.0, gamma=2.0, loss_weight=1.0)))
 val_evaluator = dict(classes=list(map_layers), min_visibility=0)
 test_evaluator = val_evaluator

@@ -29,6 +29,8 @@ from mmdet3d.registry import MODELS
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
+from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
+
 __all__ = ['GaussianLSSUNetDecoder', 'ResBottleneck']
 
 
@@ -63,13 +65,19 @@ class GaussianLSSUNetDecoder(BaseModule):
         norm_cfg: normalisation layers (``dict(type='BN')``).
         act_cfg: activation layers.
         init_cfg: mmengine init config.
+        conv_init: ``'mmcv'`` (default: ConvModule's Kaiming fan-out) or ``'pytorch'``: every
+            convolution reset to PyTorch's default in ``init_weights``, as the authors'
+            ``BevEncode`` (plain ``nn.Conv2d`` and torchvision bottlenecks;
+            :mod:`..weight_init`).
     """
 
     def __init__(self, in_channels: int = 128, channels: Sequence[int] = (128, 128, 256),
                  out_channels: int = 128, num_blocks: int = 2, stem_kernel: int = 7,
                  flip_rows: bool = False, norm_cfg: dict = dict(type='BN'),
-                 act_cfg: dict = dict(type='ReLU'), init_cfg=None) -> None:
+                 act_cfg: dict = dict(type='ReLU'), init_cfg=None,
+                 conv_init: str = 'mmcv') -> None:
         super().__init__(init_cfg=init_cfg)
+        self.conv_init = check_conv_init(conv_init, init_cfg, 'GaussianLSSUNetDecoder')
         if len(channels) != 3:
             raise ValueError(f'GaussianLSSUNetDecoder: channels must be 3 widths, got {channels}')
         if stem_kernel % 2 != 1:
@@ -91,6 +99,11 @@ class GaussianLSSUNetDecoder(BaseModule):
         self.up1 = nn.Sequential(ConvModule(c3 + c2, c1, 3, padding=1, **conv), *blocks(c1))
         self.up2 = nn.Sequential(ConvModule(c1 + c1, c1, 3, padding=1, **conv), *blocks(c1))
         self.up3 = ConvModule(c1, out_channels, 3, padding=1, **conv)
+
+    def init_weights(self) -> None:
+        super().init_weights()
+        if self.conv_init == 'pytorch':
+            reset_convs_to_pytorch_default(self)
 
     @staticmethod
     def _up(x: Tensor, size) -> Tensor:

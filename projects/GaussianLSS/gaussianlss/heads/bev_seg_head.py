@@ -42,6 +42,7 @@ from mmengine.structures import PixelData
 from torch import Tensor, nn
 
 from ..losses import visibility_valid_mask
+from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
 
 __all__ = ['GaussianLSSBEVSegHead', 'OFFSET_REGIONS', 'MAP_TOWERS']
 
@@ -92,6 +93,10 @@ class GaussianLSSBEVSegHead(BaseModule):
         loss_map: map-layer loss config, applied per layer (``GaussianLSSFocalLoss``).
         norm_cfg: normalisation of the towers.
         init_cfg: mmengine init config.
+        conv_init: ``'mmcv'`` (default: ConvModule's Kaiming fan-out for the towers' 3x3
+            convs) or ``'pytorch'``: every convolution reset to PyTorch's default in
+            ``init_weights`` (before ``seg_prior``), as the authors' ``SegHead``
+            (:mod:`..weight_init`).
     """
 
     def __init__(self, in_channels: int = 128, groups: Sequence[str] = ('vehicle',),
@@ -105,8 +110,10 @@ class GaussianLSSBEVSegHead(BaseModule):
                  loss_center: dict = dict(type='GaussianLSSCenternessLoss', loss_weight=2.0),
                  loss_offset: dict = dict(type='GaussianLSSOffsetLoss', loss_weight=0.1),
                  loss_map: dict = dict(type='GaussianLSSFocalLoss', loss_weight=1.0),
-                 norm_cfg: dict = dict(type='BN'), init_cfg=None) -> None:
+                 norm_cfg: dict = dict(type='BN'), init_cfg=None,
+                 conv_init: str = 'mmcv') -> None:
         super().__init__(init_cfg=init_cfg)
+        self.conv_init = check_conv_init(conv_init, init_cfg, 'GaussianLSSBEVSegHead')
         self.groups = tuple(groups)
         self.map_layers = tuple(map_layers)
         tasks = (('seg', with_seg), ('center', with_center), ('offset', with_offset))
@@ -146,6 +153,8 @@ class GaussianLSSBEVSegHead(BaseModule):
 
     def init_weights(self) -> None:
         super().init_weights()
+        if self.conv_init == 'pytorch':
+            reset_convs_to_pytorch_default(self)
         if self.seg_prior is None:
             return
         if not 0 < self.seg_prior < 1:

@@ -21,6 +21,7 @@ from mmengine.model import BaseModule
 from torch import Tensor, nn
 
 from ..structures import CameraInputs, ViewTransformAux, metainfo_dicts
+from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
 from .camera_geometry import CameraRays, camera_rays, resolve_feature_stride
 
 __all__ = ['ViewTransformBase', 'Bottleneck', 'make_branch', 'make_bev_convs', 'MultiScaleFusion',
@@ -262,6 +263,10 @@ class ViewTransformBase(BaseModule):
             ``out_channels -> out_channels`` convolutions run on the fused BEV map
             (:func:`make_bev_convs`; ``(7, 3)``: the authors' detector's post-render
             7x7 conv + BN + ReLU + 3x3 conv, no biases). They use ``norm_cfg``.
+        conv_init: ``'mmcv'`` (default: ConvModule's Kaiming fan-out for the conv blocks) or
+            ``'pytorch'``: every convolution (branches, bottlenecks, ``bev_convs``) reset to
+            PyTorch's default in ``init_weights``, as the authors' plain layers
+            (:mod:`..weight_init`).
     """
 
     def __init__(self, in_channels: int, out_channels: int,
@@ -271,8 +276,10 @@ class ViewTransformBase(BaseModule):
                  bev_range: Sequence[float] = (-50.0, -50.0, 50.0, 50.0),
                  bev_scales: Sequence[Any] = (200, ), multi_scale_fusion: str = 'conv',
                  norm_cfg: dict | None = None, init_cfg: Any = None,
-                 bev_layout: str = 'yx', bev_convs: Sequence[int] | None = None) -> None:
+                 bev_layout: str = 'yx', bev_convs: Sequence[int] | None = None,
+                 conv_init: str = 'mmcv') -> None:
         super().__init__(init_cfg=init_cfg)
+        self.conv_init = check_conv_init(conv_init, init_cfg, type(self).__name__)
         if bev_layout not in ('yx', 'xy'):
             raise ValueError(f"bev_layout must be 'yx' (rows along y, this project's and "
                              f"CenterHead's layout) or 'xy' (rows along x, BEVFusion's), got "
@@ -323,6 +330,8 @@ class ViewTransformBase(BaseModule):
 
     def init_weights(self) -> None:
         super().init_weights()
+        if self.conv_init == 'pytorch':
+            reset_convs_to_pytorch_default(self)
         # an init_cfg covering every conv must not undo the mean initialisation of the fusion
         self.fusion.reset_parameters()
 

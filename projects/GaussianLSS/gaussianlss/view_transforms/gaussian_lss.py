@@ -308,6 +308,8 @@ class GaussianLSSTransform(ViewTransformBase):
             means right before each render by :func:`scale_grad`, so the forward and the
             gradients of features, opacities and covariances (and what reaches the depth
             branch through the covariances) stay exactly as with ``'exact'``.
+        conv_init: ``'mmcv'`` (default) or ``'pytorch'`` (the authors' initialisation of the
+            branches, bottlenecks and ``bev_convs``); see :class:`.common.ViewTransformBase`.
 
     Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` is a
     :class:`..structures.ViewTransformAux` (detached): ``opacity``, ``depth``, ``depth_mean``,
@@ -335,7 +337,8 @@ class GaussianLSSTransform(ViewTransformBase):
                  init_cfg: Any = None, bev_layout: str = 'yx',
                  spread: str = 'uncertainty', ray_embedding: dict | None = None,
                  position_embedding: dict | None = None,
-                 bev_convs: Sequence[int] | None = None, mean_grad: str = 'exact') -> None:
+                 bev_convs: Sequence[int] | None = None, mean_grad: str = 'exact',
+                 conv_init: str = 'mmcv') -> None:
         if mean_grad not in self.MEAN_GRADS:
             raise ValueError(f"mean_grad must be one of {self.MEAN_GRADS} ('exact': the "
                              f"op's derivative; 'authors': x 0.5 W / 0.5 H per render, as "
@@ -347,7 +350,7 @@ class GaussianLSSTransform(ViewTransformBase):
                              f"ablation), got {spread!r}")
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
-                         init_cfg, bev_layout, bev_convs)
+                         init_cfg, bev_layout, bev_convs, conv_init)
         if not error_tolerance > 0:
             raise ValueError(f'error_tolerance (k) must be > 0, got {error_tolerance}')
         if not cov_dilation > 0:

@@ -98,7 +98,7 @@ class LSSBaselineTransform(ViewTransformBase):
                  num_res_blocks: int = 2, norm_cfg: dict | None = None,
                  init_cfg: Any = None, bev_layout: str = 'yx',
                  bev_convs: Sequence[int] | None = None, ray_embedding: dict | None = None,
-                 position_embedding: dict | None = None) -> None:
+                 position_embedding: dict | None = None, conv_init: str = 'mmcv') -> None:
         for name, v in (('ray_embedding', ray_embedding),
                         ('position_embedding', position_embedding)):
             if v is not None:
@@ -108,7 +108,7 @@ class LSSBaselineTransform(ViewTransformBase):
                                  f'None, got {v!r}')
         super().__init__(in_channels, out_channels, image_size, feature_stride, depth_range,
                          num_depth_bins, bev_range, bev_scales, multi_scale_fusion, norm_cfg,
-                         init_cfg, bev_layout, bev_convs)
+                         init_cfg, bev_layout, bev_convs, conv_init)
         if z_range is not None:
             if len(z_range) != 2 or not z_range[1] > z_range[0]:
                 raise ValueError(f'z_range must be (z_min, z_max) with z_max > z_min, or None, '
