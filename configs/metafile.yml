@@ -107,6 +107,20 @@ Models:
           vehicle IoU (authors): 38.3
     Weights: https://github.com/HCIS-Lab/GaussianLSS/releases/download/checkpoints/effb4_224_480_1.ckpt
 
+  - Name: gaussianlss_effb4_224x480_vehicle_official_50e
+    In Collection: GaussianLSS
+    Config: configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_official_50e.py
+    Metadata:
+      Backbone: 'EfficientNet-B4'
+      Resolution: 224x480
+      Visibility: 'all'
+      Results Source: 'paper Table 1 (the paper''s 50 epochs; their checkpoint comes from the 360,000-step run), not measured here'
+    Results:
+      - Task: BEV Semantic Segmentation
+        Dataset: nuScenes
+        Metrics:
+          vehicle IoU (paper): 38.3
+
   - Name: gaussianlss_effb4_224x480_vehicle_vis_official
     In Collection: GaussianLSS
     Config: configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_vis_official.py

@@ -29,7 +29,10 @@ default_hooks = dict(
     non_finite_loss=dict(type='GaussianLSSNonFiniteLossHook', skip_step=False),
     # per epoch, the training samples that the dataset's skip_bad_samples left out (nothing
     # while it is off, the default)
-    skipped_samples=dict(type='GaussianLSSSkippedSamplesHook'))
+    skipped_samples=dict(type='GaussianLSSSkippedSamplesHook'),
+    # when training starts: a loud warning when GPUs x train_dataloader.batch_size is not the
+    # recipe's total batch (auto_scale_lr.base_batch_size, 8 in the nuScenes configs)
+    total_batch=dict(type='GaussianLSSTotalBatchHook'))
 
 env_cfg = dict(
     cudnn_benchmark=False,

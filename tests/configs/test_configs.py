@@ -287,6 +287,26 @@ def test_official_configs_take_the_authors_mean_gradient_and_the_others_the_exac
     assert official >= 5  # vehicle, vis, map, pedestrian; detection nuScenes, mini, mini CPU
 
 
+def test_official_50e_differs_from_the_official_config_only_in_the_schedule_length():
+    """The paper's 50 epochs vs the authors' code's 360,000 steps (about 102 epochs at batch
+    8): one config each, the same in everything but the OneCycle length."""
+    code = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official.py'))
+    paper = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official_50e.py'))
+    train_samples, total_batch = 28130, code.auto_scale_lr.base_batch_size
+    per_epoch = -(-train_samples // total_batch)  # 3,517: the last batch is kept
+    assert code.val_interval == per_epoch == paper.val_interval
+    assert code.train_cfg.max_iters == 360000
+    assert round(code.train_cfg.max_iters * total_batch / train_samples, 1) == 102.4
+    assert paper.train_cfg.max_iters == 50 * per_epoch == 175850
+    [c], [p] = code.param_scheduler, paper.param_scheduler
+    assert (c.total_steps, c.end, p.total_steps, p.end) == (360000, ) * 2 + (175850, ) * 2
+    assert {k: v for k, v in p.items() if k not in ('total_steps', 'end')} == \
+        {k: v for k, v in c.items() if k not in ('total_steps', 'end')}
+    a, b = code.to_dict(), paper.to_dict()
+    assert {k for k in set(a) | set(b) if a.get(k) != b.get(k)} == \
+        {'max_iters', 'param_scheduler', 'train_cfg'}
+
+
 def _trainable(module) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
