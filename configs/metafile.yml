@@ -151,6 +151,20 @@ Models:
         Metrics:
           pedestrian IoU (paper): 18.0
 
+  - Name: gaussianlss_effb4_224x480_pedestrian_official
+    In Collection: GaussianLSS
+    Config: configs/gaussianlss/gaussianlss_effb4_224x480_pedestrian_official.py
+    Metadata:
+      Backbone: 'EfficientNet-B4'
+      Resolution: 224x480
+      Visibility: '>= 2 (40 % visible)'
+      Results Source: 'paper Table 2 (no pedestrian checkpoint released), not measured here'
+    Results:
+      - Task: BEV Semantic Segmentation
+        Dataset: nuScenes
+        Metrics:
+          pedestrian IoU (paper): 18.0
+
   - Name: gaussianlss_effb4_224x480_map
     In Collection: GaussianLSS
     Config: configs/gaussianlss/gaussianlss_effb4_224x480_map.py

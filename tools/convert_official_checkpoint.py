@@ -7,9 +7,10 @@
 ``state_dict`` whose network keys start with ``backbone.``) or a plain state dict of their
 ``GaussianLSS`` network. ``DST`` is an mmengine checkpoint for ``tools/test.py CONFIG DST``
 with ``CONFIG`` the ``--config`` given here: an ``_official`` config (one 200x200 render,
-``bev_decoder.flip_rows=True``), the vehicle one by default; their map run's checkpoints go
-with ``--config configs/gaussianlss/gaussianlss_effb4_224x480_map_official.py`` (one tower
-per map layer, as theirs).
+``bev_decoder.flip_rows=True``). Without ``--config`` it is chosen by their head's towers:
+the vehicle one (``vehicle*``), ``gaussianlss_effb4_224x480_pedestrian_official.py`` for
+their pedestrian run (``ped``, ``ped_center``, ``ped_offset``: ``data=nuscenes_ped``), and
+``gaussianlss_effb4_224x480_map_official.py`` for their map run (one tower per map layer).
 
 Every tensor is mapped by name, exactly (no resampling, no approximation):
 
@@ -82,7 +83,13 @@ if not __package__:  # run as a file: import from this checkout (see tools/__ini
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_vehicle_official.py'
+DEFAULT_PED_CONFIG = \
+    REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_pedestrian_official.py'
+DEFAULT_MAP_CONFIG = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_map_official.py'
 DEFAULT_DET_CONFIG = REPO / 'configs' / 'detection' / 'gaussianlss_r50_256x704_official_nus.py'
+# their map run's layers (config/data/nuscenes_map.yaml), one head tower each
+_MAP_LAYERS = ('lane', 'road_segment', 'road_divider', 'lane_divider', 'ped_crossing',
+               'walkway', 'carpark_area')
 
 # efficientnet_pytorch block layers -> timm's, for blocks without / with an expansion conv
 _DS_LAYERS = {'_depthwise_conv': 'conv_dw', '_bn1': 'bn1', '_se_reduce': 'se.conv_reduce',
@@ -228,6 +235,25 @@ def checkpoint_kind(src: dict) -> str:
                                        for k in state):
         return 'detection'
     return 'segmentation'
+
+
+def default_config(src: dict) -> Path:
+    """The ``_official`` config a checkpoint of theirs goes onto when ``--config`` is not given:
+    the detection config for their detector, else by their head's towers: the pedestrian config
+    for ``to_logits.ped*`` (``data=nuscenes_ped``), the map config for the map layers, the
+    vehicle config otherwise."""
+    if checkpoint_kind(src) == 'detection':
+        return DEFAULT_DET_CONFIG
+    try:
+        state, _ = network_state(src)
+    except ConversionError:
+        return DEFAULT_CONFIG
+    towers = {m[1] for k in state if (m := re.match(r'head\.to_logits\.(\w+?)\.', k))}
+    if towers & set(_MAP_LAYERS):
+        return DEFAULT_MAP_CONFIG
+    if towers and all(t in ('ped', 'ped_center', 'ped_offset') for t in towers):
+        return DEFAULT_PED_CONFIG
+    return DEFAULT_CONFIG
 
 
 def _check_target(key: str, ours: str, value: torch.Tensor, own: dict, out: dict) -> None:
@@ -486,16 +512,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('dst', help='where to write the converted mmengine checkpoint')
     parser.add_argument('--config', default=None,
                         help='the config whose model receives the weights (default: by the '
-                             f'checkpoint kind, {DEFAULT_CONFIG.relative_to(REPO)} for a '
-                             f'segmentation checkpoint, {_shown(DEFAULT_DET_CONFIG)} '
-                             'for a detection checkpoint)')
+                             f'checkpoint, {_shown(DEFAULT_CONFIG)} for a vehicle, '
+                             f'{_shown(DEFAULT_PED_CONFIG)} for a pedestrian, '
+                             f'{_shown(DEFAULT_MAP_CONFIG)} for a map checkpoint, '
+                             f'{_shown(DEFAULT_DET_CONFIG)} for a detection checkpoint)')
     args = parser.parse_args(argv)
     src_path = Path(args.src)
     if not src_path.is_file():
         parser.error(f'{src_path} does not exist')
     src = torch.load(src_path, map_location='cpu')
     kind = checkpoint_kind(src)
-    config = args.config or str(DEFAULT_DET_CONFIG if kind == 'detection' else DEFAULT_CONFIG)
+    config = args.config or str(default_config(src))
     if not Path(config).is_file():
         parser.error(f'the config {config} (for a {kind} checkpoint) does not exist')
     try:

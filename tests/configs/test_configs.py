@@ -284,7 +284,8 @@ def test_official_configs_take_the_authors_mean_gradient_and_the_others_the_exac
             official += 1
         else:
             assert vt.get('mean_grad', 'exact') == 'exact', path.name
-    assert official >= 5  # vehicle, vis, map, pedestrian; detection nuScenes, mini, mini CPU
+    # vehicle, vis, 50e, map, pedestrian; detection nuScenes, mini, mini CPU
+    assert official == 8
 
 
 def test_official_50e_differs_from_the_official_config_only_in_the_schedule_length():
@@ -305,6 +306,29 @@ def test_official_50e_differs_from_the_official_config_only_in_the_schedule_leng
     a, b = code.to_dict(), paper.to_dict()
     assert {k for k in set(a) | set(b) if a.get(k) != b.get(k)} == \
         {'max_iters', 'param_scheduler', 'train_cfg'}
+
+
+def test_official_pedestrian_config_is_the_official_vehicle_one_with_the_pedestrian_group():
+    """Their pedestrian run (``+experiment=GaussianLSS data=nuscenes_ped``): the vehicle run's
+    model, schedule, render, gradient and initialisation with the ``ped`` towers and
+    ``min_visibility: 2``; only the head's group, the visibility and the metric differ."""
+    veh = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official.py'))
+    ped = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_pedestrian_official.py'))
+    head, vhead = ped.model.bev_head.to_dict(), veh.model.bev_head.to_dict()
+    assert {k for k in set(head) | set(vhead) if head.get(k) != vhead.get(k)} == \
+        {'groups', 'min_visibility'}
+    assert head['groups'] == ('pedestrian', ) and head['min_visibility'] == 2
+    assert (head['with_seg'], head['with_center'], head['with_offset']) == (True, ) * 3
+    for key in veh.model:
+        if key != 'bev_head':
+            assert ped.model[key] == veh.model[key], key
+    assert ped.model.view_transform.bev_scales == (200, )
+    for ev in (ped.val_evaluator, ped.test_evaluator):
+        assert ev.classes == ['pedestrian'] and ev.min_visibility == 2
+    assert ped.default_hooks.checkpoint.save_best == 'pedestrian/iou_max'
+    for key in ('train_dataloader', 'val_dataloader', 'optim_wrapper', 'param_scheduler',
+                'train_cfg', 'auto_scale_lr'):
+        assert ped[key] == veh[key], key
 
 
 def _trainable(module) -> int:

@@ -133,6 +133,63 @@ def test_their_seven_layer_map_checkpoint_lands_in_the_official_map_config(conv)
                        state['backbone.head.to_logits.carpark_area.3.bias'])
 
 
+def _authors_pedestrian_checkpoint(seed: int = 0) -> dict:
+    """Their pedestrian run (``data=nuscenes_ped``): the vehicle network with the head's
+    towers named ``ped``, ``ped_center``, ``ped_offset`` (their SegHead multi_head)."""
+    src = _authors_checkpoint(seed)
+    src['state_dict'] = {k.replace('head.to_logits.vehicle', 'head.to_logits.ped').replace(
+        'loss_func.vehicle', 'loss_func.ped'): v for k, v in src['state_dict'].items()}
+    return src
+
+
+PED_OFFICIAL = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_pedestrian_official.py'
+
+
+def test_their_pedestrian_checkpoint_lands_in_the_official_pedestrian_config(
+        conv, tmp_path, capsys):
+    from mmengine.runner import load_checkpoint
+
+    src = _authors_pedestrian_checkpoint()
+    theirs = src['state_dict']
+    assert any(k.startswith('backbone.head.to_logits.ped_center.') for k in theirs)
+    assert not any('vehicle' in k for k in theirs)
+    model = conv.build_model(str(PED_OFFICIAL))
+    assert set(model.bev_head.heads) == {'pedestrian__seg', 'pedestrian__center',
+                                         'pedestrian__offset'}
+    state, info = conv.convert(src, model)
+    assert info == dict(source_tensors=762, dropped_wrapper_tensors=1)
+    model.load_state_dict(state, strict=True)
+    assert torch.equal(state['bev_head.heads.pedestrian__seg.0.conv.weight'],
+                       theirs['backbone.head.to_logits.ped.0.weight'].flip(-2))
+    assert torch.equal(state['bev_head.heads.pedestrian__center.1.bias'],
+                       theirs['backbone.head.to_logits.ped_center.3.bias'])
+    off = theirs['backbone.head.to_logits.ped_offset.3.weight']
+    assert torch.equal(state['bev_head.heads.pedestrian__offset.1.weight'][1], -off[1])
+    assert torch.equal(state['view_transform.feat_branch.0.conv.weight'],
+                       theirs['backbone.neck.prepare_c_layer.feats.0.weight'])
+    # onto the vehicle model the ped towers have no place, and the error says which
+    with pytest.raises(conv.ConversionError, match=r"no place .*to_logits\.ped\."):
+        conv.convert(src, conv.build_model(str(OFFICIAL)))
+    # the command line picks the pedestrian config for it without --config
+    path, dst = tmp_path / 'ped.ckpt', tmp_path / 'ped.pth'
+    torch.save(src, path)
+    assert conv.main([str(path), str(dst)]) == 0
+    capsys.readouterr()
+    ckpt = load_checkpoint(model, str(dst), map_location='cpu', strict=True)
+    assert ckpt['meta']['config'] == str(PED_OFFICIAL)
+
+
+def test_the_default_config_follows_their_heads_towers(conv):
+    assert conv.default_config(_authors_checkpoint()) == OFFICIAL
+    assert conv.default_config(_authors_pedestrian_checkpoint()) == PED_OFFICIAL
+    src = _authors_checkpoint()
+    src['state_dict'] = {k.replace('head.to_logits.vehicle.', 'head.to_logits.walkway.'): v
+                         for k, v in src['state_dict'].items()
+                         if not k.startswith('backbone.head.to_logits.vehicle_')}
+    assert conv.default_config(src) == conv.DEFAULT_MAP_CONFIG
+    assert conv.default_config({'pts_bbox_head.x': torch.zeros(1)}) == conv.DEFAULT_DET_CONFIG
+
+
 def test_the_target_must_decode_in_their_row_order(conv):
     paper = conv.build_model(
         str(REPO / 'configs/gaussianlss/gaussianlss_effb4_224x480_vehicle.py'))
