@@ -230,10 +230,107 @@ def test_nuscenes_configs_start_from_pretrained_backbones_and_quickstarts_do_not
             assert backbone.pretrained is False and backbone.get('checkpoint') is None, path.name
         elif backbone.type == 'GaussianLSSTimmBackbone':
             assert backbone.pretrained is True, path.name
-            assert backbone.model_name == 'tf_efficientnet_b4', path.name
+            assert backbone.model_name == 'tf_efficientnet_b4.aa_in1k', path.name
         else:
             assert backbone.init_cfg.type == 'GaussianLSSPretrained', path.name
             assert backbone.init_cfg.checkpoint, path.name
+
+
+_EFFB4_PRETRAINED = [p for p in CONFIGS if 'quickstart' not in p.parts and (
+    lambda b: b.type == 'GaussianLSSTimmBackbone' and b.pretrained is True
+    and b.model_name.partition('.')[0] == 'tf_efficientnet_b4')(
+        Config.fromfile(str(p)).model.img_backbone)]
+
+
+def test_effb4_configs_exist():
+    names = {p.name for p in _EFFB4_PRETRAINED}
+    assert 'gaussianlss_effb4_224x480_vehicle_official.py' in names
+    assert 'gaussianlss_effb4_224x480_vehicle.py' in names
+
+
+@pytest.mark.parametrize('path', _EFFB4_PRETRAINED, ids=lambda p: p.stem)
+def test_effb4_configs_resolve_the_authors_imagenet_weights(path):
+    """Every nuScenes config with a pretrained tf_efficientnet_b4 makes timm resolve the
+    AutoAugment ImageNet weights (``aa_in1k``, the TensorFlow checkpoint efficientnet_pytorch's
+    ``from_pretrained`` ports), not timm's default tag (Noisy-Student ``ns_jft_in1k``). The
+    pretrained config is the one timm attaches to the model it builds; building downloads
+    nothing (the backbone loads weights only in ``init_weights``)."""
+    from mmdet3d.registry import MODELS
+
+    cfg = Config.fromfile(str(path)).model.img_backbone
+    key = repr(cfg)
+    if key not in _BACKBONES:
+        _BACKBONES[key] = MODELS.build(copy.deepcopy(cfg))
+    backbone = _BACKBONES[key]
+    resolved = backbone.model.pretrained_cfg
+    assert backbone.pretrained_tag == 'aa_in1k', path.name
+    assert resolved['tag'] == 'aa_in1k', path.name
+    assert resolved['hf_hub_id'] == 'timm/tf_efficientnet_b4.aa_in1k', path.name
+    assert resolved['url'].endswith('/tf_efficientnet_b4_aa-818f208c.pth'), path.name
+
+
+OFFICIAL = [p for p in CONFIGS if '_official' in p.stem]
+
+
+def test_official_configs_take_the_authors_mean_gradient_and_the_others_the_exact_one():
+    """The authors' rasterizer multiplies the gradient of the Gaussian means by 0.5 W / 0.5 H
+    (their backward.cu): every ``_official`` config with Gaussians asks for it
+    (``mean_grad='authors'``), every other config keeps the exact gradient."""
+    official = 0
+    for path in CONFIGS:
+        vt = Config.fromfile(str(path)).model.view_transform
+        if vt.type != 'GaussianLSSTransform':
+            continue
+        if path in OFFICIAL:
+            assert vt.mean_grad == 'authors', path.name
+            official += 1
+        else:
+            assert vt.get('mean_grad', 'exact') == 'exact', path.name
+    # vehicle, vis, 50e, map, pedestrian; detection nuScenes, mini, mini CPU
+    assert official == 8
+
+
+def test_official_50e_differs_from_the_official_config_only_in_the_schedule_length():
+    """The paper's 50 epochs vs the authors' code's 360,000 steps (about 102 epochs at batch
+    8): one config each, the same in everything but the OneCycle length."""
+    code = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official.py'))
+    paper = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official_50e.py'))
+    train_samples, total_batch = 28130, code.auto_scale_lr.base_batch_size
+    per_epoch = -(-train_samples // total_batch)  # 3,517: the last batch is kept
+    assert code.val_interval == per_epoch == paper.val_interval
+    assert code.train_cfg.max_iters == 360000
+    assert round(code.train_cfg.max_iters * total_batch / train_samples, 1) == 102.4
+    assert paper.train_cfg.max_iters == 50 * per_epoch == 175850
+    [c], [p] = code.param_scheduler, paper.param_scheduler
+    assert (c.total_steps, c.end, p.total_steps, p.end) == (360000, ) * 2 + (175850, ) * 2
+    assert {k: v for k, v in p.items() if k not in ('total_steps', 'end')} == \
+        {k: v for k, v in c.items() if k not in ('total_steps', 'end')}
+    a, b = code.to_dict(), paper.to_dict()
+    assert {k for k in set(a) | set(b) if a.get(k) != b.get(k)} == \
+        {'max_iters', 'param_scheduler', 'train_cfg'}
+
+
+def test_official_pedestrian_config_is_the_official_vehicle_one_with_the_pedestrian_group():
+    """Their pedestrian run (``+experiment=GaussianLSS data=nuscenes_ped``): the vehicle run's
+    model, schedule, render, gradient and initialisation with the ``ped`` towers and
+    ``min_visibility: 2``; only the head's group, the visibility and the metric differ."""
+    veh = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_vehicle_official.py'))
+    ped = Config.fromfile(str(GLSS / 'gaussianlss_effb4_224x480_pedestrian_official.py'))
+    head, vhead = ped.model.bev_head.to_dict(), veh.model.bev_head.to_dict()
+    assert {k for k in set(head) | set(vhead) if head.get(k) != vhead.get(k)} == \
+        {'groups', 'min_visibility'}
+    assert head['groups'] == ('pedestrian', ) and head['min_visibility'] == 2
+    assert (head['with_seg'], head['with_center'], head['with_offset']) == (True, ) * 3
+    for key in veh.model:
+        if key != 'bev_head':
+            assert ped.model[key] == veh.model[key], key
+    assert ped.model.view_transform.bev_scales == (200, )
+    for ev in (ped.val_evaluator, ped.test_evaluator):
+        assert ev.classes == ['pedestrian'] and ev.min_visibility == 2
+    assert ped.default_hooks.checkpoint.save_best == 'pedestrian/iou_max'
+    for key in ('train_dataloader', 'val_dataloader', 'optim_wrapper', 'param_scheduler',
+                'train_cfg', 'auto_scale_lr'):
+        assert ped[key] == veh[key], key
 
 
 def _trainable(module) -> int:
