@@ -3,7 +3,7 @@
 # mini_train, evaluated on mini_val with mmdet3d's NuScenesMetric). Small everything: a
 # RegNetX-200MF backbone (timm 'regnetx_002', random init), 96x256 images, 32 channels, BEV
 # +-51.2 m at 1.6 m (64 x 64, the devkit's 50 m evaluation range), a two-stage SECOND encoder
-# and a thin CenterHead. The LSS baseline at this size:
+# and a thin CenterHead, trained with LiDAR depth supervision. The LSS baseline at this size:
 # --cfg-options model.view_transform.type=LSSBaselineTransform
 _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevdet_r50.py',
@@ -22,14 +22,26 @@ channels = 32
 # that cue, so with BEV flips it heads half of the vehicles backwards (memorising its own
 # frames: car orientation error 1.74 rad with them, 0.29 without;
 # docs/benchmarks/detection_quickstart.md).
-train_pipeline = [dict(s, final_size=image_size, resize_lim=None, bot_pct_lim=(0.0, 0.05),
-                       rot_lim=(-3.0, 3.0)) if s.type == 'GaussianLSSImageAug' else
-                  dict(s, flip_x_prob=0.0, flip_y_prob=0.0) if s.type == 'GaussianLSSBEVAug'
-                  else s for s in _base_.train_pipeline]
+#
+# LiDAR depth supervision (BEVDepth's; the model stays camera-only, the points are read in
+# training only): a random-init backbone learning from 160 frames does not learn depth from
+# the box losses alone: it fires along the roads where cars usually are instead (held-out car
+# AP@2m 0.02 without it, 0.31 with it; docs/benchmarks/detection_quickstart.md). Off:
+# --cfg-options model.depth_loss=None (the target is then computed and not used).
+train_pipeline = [
+    dict(type='LoadPointsFromFile', coord_type='LIDAR', load_dim=5, use_dim=3),
+    *[dict(s, final_size=image_size, resize_lim=None, bot_pct_lim=(0.0, 0.05),
+           rot_lim=(-3.0, 3.0)) if s.type == 'GaussianLSSImageAug' else
+      dict(s, flip_x_prob=0.0, flip_y_prob=0.0) if s.type == 'GaussianLSSBEVAug'
+      else s for s in _base_.train_pipeline[:4]],  # images, boxes, image and BEV augmentation
+    dict(type='GaussianLSSLidarDepth', feature_stride=8),  # the neck's stride
+    *_base_.train_pipeline[4:]]
 test_pipeline = [dict(s, final_size=image_size) if s.type == 'GaussianLSSImageAug' else s
                  for s in _base_.test_pipeline]
+# the dataset resolves the LiDAR file only with use_lidar
 train_dataloader = dict(batch_size=2, num_workers=1,
-                        dataset=dict(data_root=data_root, pipeline=train_pipeline))
+                        dataset=dict(data_root=data_root, pipeline=train_pipeline,
+                                     modality=dict(use_camera=True, use_lidar=True)))
 val_dataloader = dict(batch_size=4, num_workers=1,
                       dataset=dict(data_root=data_root, pipeline=test_pipeline))
 test_dataloader = val_dataloader
@@ -37,6 +49,7 @@ val_evaluator = dict(data_root=data_root, ann_file=data_root + 'nuscenes_infos_v
 test_evaluator = val_evaluator
 
 model = dict(
+    depth_loss=dict(type='GaussianLSSDepthLoss', loss_weight=3.0),
     img_backbone=dict(_delete_=True, type='GaussianLSSTimmBackbone', model_name='regnetx_002',
                       out_indices=(2, 3), pretrained=False),  # random init: nothing to fetch
     img_neck=dict(in_channels=[56, 152], out_channels=channels, num_convs=2),

@@ -125,11 +125,11 @@ def test_depth_loss_by_hand():
 
 
 def _depth_cfg(root, view_transform='GaussianLSSTransform'):
-    """The BEVDet quickstart with LiDAR depth supervision, on the tiny set."""
+    """The BEVDet quickstart (it has LiDAR depth supervision), on the tiny set."""
     from mmengine.config import Config
 
     cfg = Config.fromfile(str(Path(__file__).resolve().parents[2] / 'configs' / 'quickstart' /
-                              'bevdet_quickstart_depth_cpu.py'))
+                              'bevdet_quickstart_cpu.py'))
     for split in ('train', 'val', 'test'):
         cfg[f'{split}_dataloader'].dataset.data_root = str(root) + '/'
     cfg.model.view_transform.type = view_transform
