@@ -62,8 +62,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument('--data-root', default='data/nuscenes_synthetic',
                    help='synthetic nuScenes root (generated when absent)')
     p.add_argument('--work-dir', default='work_dirs/detection_quickstart')
-    p.add_argument('--epochs', type=int, default=5,
-                   help='epochs for every detector (default 5 = 400 iterations)')
+    p.add_argument('--epochs', type=int, default=40,
+                   help='epochs for every detector (default 40 = 3,200 iterations)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--detectors', nargs='+', default=list(DETECTORS), choices=list(DETECTORS))
     p.add_argument('--train-on-eval', action='store_true',

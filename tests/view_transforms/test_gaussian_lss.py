@@ -196,7 +196,10 @@ def test_shapes_and_gradients_reach_every_branch():
     assert aux.opacity.shape == aux.depth_mean.shape == aux.depth_var.shape \
         == (2, 3, 4, 8)
     assert aux.depth.shape == (2, 3, 64, 4, 8)
-    assert not any(v.requires_grad for v in vars(aux).values() if isinstance(v, torch.Tensor))
+    # detached, but for the depth logits a depth loss trains (CameraBEVBase.depth_losses)
+    assert aux.depth_logits.shape == (2, 3, 64, 4, 8) and aux.depth_logits.requires_grad
+    assert not any(v.requires_grad for k, v in vars(aux).items()
+                   if isinstance(v, torch.Tensor) and k != 'depth_logits')
     (out * torch.randn_like(out)).sum().backward()
     for name in ('feat_branch', 'depth_branch', 'opacity_branch'):
         branch = getattr(m, name)
