@@ -9,17 +9,13 @@
 #include <string>
 #include <tuple>
 
+#include "rasterize_bev_gaussians_constants.h"
+
 namespace gaussian_lss {
 
-// Constants shared by every kernel and by the PyTorch reference (ops/reference.py).
-constexpr double kMaxAlpha = 0.99;           // a_i = min(kMaxAlpha, o_i g_i)
-constexpr double kMinAlpha = 1.0 / 255.0;    // a_i below this contributes nothing
-constexpr double kMinTransmittance = 1e-4;   // alpha blend stops before T would drop below
-constexpr double kFootprintSigmas = 3.0;     // radius = ceil(3 sqrt(lambda_max))
-
 // The schemas of the two ops, without their namespace: declared under gaussian_lss by
-// rasterize_bev_gaussians.cpp (and under gaussian_lss_emulated by the test-only CUDA emulation,
-// cuda/emulation/emulated_binding.cpp).
+// rasterize_bev_gaussians.cpp (the test suite's CUDA emulation declares them under a namespace
+// of its own).
 constexpr const char* kForwardSchema =
     "rasterize_bev_gaussians_forward(Tensor means, Tensor covs, Tensor features, "
     "Tensor opacities, Tensor batch_ids, int batch_size, int height, int width, "
@@ -30,9 +26,6 @@ constexpr const char* kBackwardSchema =
     "Tensor n_contrib, int batch_size, int height, int width, str blend, "
     "Tensor? state=None) "
     "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)";
-
-// Elements of the forward's `state` output (int64, the same static shape on every backend).
-constexpr int64_t kStateSize = 8;
 
 // Calls gaussian_lss::rasterize_bev_gaussians_forward through the dispatcher.
 // Returns (out (B, C, H, W), final_T (B, H, W), n_contrib (B, H, W) int32,

@@ -26,6 +26,8 @@
 #include <string>
 #include <utility>
 
+#include "rasterize_bev_gaussians_constants.h"
+
 namespace gaussian_lss {
 
 namespace checks_detail {
@@ -167,8 +169,8 @@ inline void check_backward_state(const char* op, const at::Tensor& grad_out,
 // Each kernel tests it where it reads the values anyway (the CPU kernel in one pass before
 // its preparation, the CUDA kernels in their preprocessing, read back with the pair count),
 // so the check costs no device synchronisation. Features and grad_out may hold anything:
-// NaN / Inf there propagate through the arithmetic like in any linear op.
-enum class BadValue : int { kBatchId = 0, kMeans = 1, kCovs = 2, kOpacities = 3, kNone = 4 };
+// NaN / Inf there propagate through the arithmetic like in any linear op. The checks and
+// their order are BadValue (rasterize_bev_gaussians_constants.h).
 
 // What is wrong with Gaussian i, kNone when nothing (the contract above).
 template <typename T>

@@ -1,11 +1,13 @@
-"""Builds of the CUDA emulation (ops/csrc/cuda/emulation/README.md) for the test suite.
+"""Builds of the CUDA emulation (tests/ops/cuda_emulation/README.md) for the test suite.
 
 - :func:`load_emulated_ops` compiles the exact ``ops/csrc/cuda/*.cu`` sources with the host C++
-  compiler against the emulation layer, together with the torch side of the CUDA build, into a
-  test library registering ``torch.ops.gaussian_lss_emulated.*`` (CPU tensors), and loads it.
+  compiler, with the emulation's ``include/`` (stand-ins for ``<cuda_runtime.h>`` and CUB) first
+  on the include path, together with the torch side of the CUDA build, into a test library
+  registering ``torch.ops.gaussian_lss_emulated.*`` (CPU tensors), and loads it.
 - :func:`build_tsan_driver` compiles the same sources and ``tsan_driver.cpp`` (no torch) with
   ``-fsanitize=thread`` into an executable: the race check.
 
+The production sources know nothing of the emulation: no macro of this build is tested there.
 Both cache their output under ``build/cuda_emulation/`` (git-ignored); ninja / the stamp file
 rebuild only what changed. From the repository root, the race check by hand:
 
@@ -23,14 +25,17 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 CSRC = REPO / 'ops' / 'csrc'
-EMULATION = CSRC / 'cuda' / 'emulation'
+EMULATION = Path(__file__).resolve().parent / 'cuda_emulation'
+SHIMS = EMULATION / 'include'  # cuda_runtime.h, cuda_runtime_api.h, cub/device/*.cuh
 BUILD = REPO / 'build' / 'cuda_emulation'
 KERNEL_SOURCES = [EMULATION / f'emulated_{k}.cpp' for k in ('binning', 'forward', 'backward')]
 RUNTIME_SOURCE = EMULATION / 'cuda_emulation.cpp'
-# Host arithmetic must not be contracted into FMAs (the kernels' _rn intrinsics are never
-# fused on the GPU either); -O2 keeps the build at about a minute on two cores.
-COMMON_FLAGS = ['-std=c++17', '-DGLSS_CUDA_EMULATION', '-ffp-contract=off',
-                '-Wno-unknown-pragmas', f'-I{CSRC}']
+# The stand-ins come first, so `#include <cuda_runtime.h>` and the CUB includes of the CUDA
+# sources find them. Host arithmetic must not be contracted into FMAs (the kernels' _rn
+# intrinsics are never fused on the GPU either); -O2 keeps the build at about a minute on two
+# cores.
+COMMON_FLAGS = ['-std=c++17', f'-I{SHIMS}', f'-I{CSRC}', '-ffp-contract=off',
+                '-Wno-unknown-pragmas']
 LIBRARY_NAME = 'glss_cuda_emulation'
 
 
@@ -75,8 +80,9 @@ def build_tsan_driver() -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     exe = out_dir / 'tsan_driver'
     stamp = out_dir / 'stamp'
-    headers = list(CSRC.glob('cuda/*.cuh')) + list(CSRC.glob('cuda/*.cu')) + \
-        list(CSRC.glob('cuda/*.h')) + list(EMULATION.glob('*.h'))
+    headers = list(CSRC.glob('*.h')) + list(CSRC.glob('cuda/*.cuh')) + \
+        list(CSRC.glob('cuda/*.cu')) + list(CSRC.glob('cuda/*.h')) + \
+        list(EMULATION.glob('*.h')) + list(SHIMS.rglob('*.h')) + list(SHIMS.rglob('*.cuh'))
     sources = [EMULATION / 'tsan_driver.cpp', RUNTIME_SOURCE] + KERNEL_SOURCES
     flags = COMMON_FLAGS + ['-O1', '-g1', '-fsanitize=thread']
     digest = _sources_digest(headers + sources) + ' '.join([cxx] + flags)

@@ -1,5 +1,5 @@
 """The CUDA kernels (ops/csrc/cuda/*.cu, unchanged) run on the CPU under the CUDA emulation
-(ops/csrc/cuda/emulation/README.md), against the CPU kernel and the PyTorch reference.
+(tests/ops/cuda_emulation/README.md), against the CPU kernel and the PyTorch reference.
 
 The session fixture builds the emulation library (about a minute the first time, cached in
 build/cuda_emulation/) and registers ``torch.ops.gaussian_lss_emulated.*``; a failed build
@@ -20,7 +20,7 @@ import pytest
 import torch
 
 from ops import _extension
-from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+from ops.reference import reference_forward
 
 import cuda_emulation_build
 from op_test_utils import hostile_gaussians

@@ -205,10 +205,10 @@ __global__ void finalize_kernel(int64_t n, const T* __restrict__ means,
 template <typename T, int CH, bool kAlphaBlend>
 Result launch_backward(const RenderParams<T>& p, int64_t num_blocks, const BackwardArgs<T>& a,
                        double* grad_scalars, cudaStream_t stream) {
-  GLSS_LAUNCH(static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream,
-              render_backward_kernel<T, CH, kAlphaBlend>)(
-      p, a.grad_out, a.final_T, a.n_contrib, a.grad_features, grad_scalars);
-  GLSS_LAUNCH_CHECK("render_backward_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(render_backward_kernel<T, CH, kAlphaBlend>,
+                              static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream, p,
+                              a.grad_out, a.final_T, a.n_contrib, a.grad_features, grad_scalars),
+                "render_backward_kernel launch");
   return Result{};
 }
 
@@ -296,10 +296,10 @@ Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
     GLSS_RESULT_TRY(dispatch_backward<T, false>(width_ch, p, num_blocks, a, grad_scalars, stream));
   }
 
-  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, finalize_kernel<T>)(
-      n, in.means, in.covs, in.opacities, grad_scalars, a.grad_means, a.grad_covs,
-      a.grad_opacities);
-  GLSS_LAUNCH_CHECK("finalize_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(finalize_kernel<T>, blocks_for(n, kThreads), kThreads, 0, stream, n,
+                              in.means, in.covs, in.opacities, grad_scalars, a.grad_means,
+                              a.grad_covs, a.grad_opacities),
+                "finalize_kernel launch");
   return Result{};
 }
 

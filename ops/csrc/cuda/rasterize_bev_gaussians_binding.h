@@ -26,11 +26,6 @@
 namespace gaussian_lss {
 namespace cuda_binding {
 
-static_assert(cuda::kMaxAlpha == kMaxAlpha && cuda::kMinAlpha == kMinAlpha &&
-                  cuda::kMinTransmittance == kMinTransmittance &&
-                  cuda::kFootprintSigmas == kFootprintSigmas,
-              "the CUDA kernels' constants differ from ops/csrc/rasterize_bev_gaussians.h");
-
 // Scratch blocks are byte tensors on the op's device, allocated by the caching allocator on
 // the current stream and held until the op returns (stream-ordered reuse makes that safe).
 struct TorchScratch {
@@ -56,13 +51,6 @@ inline cuda::ScratchAllocator make_allocator(TorchScratch& scratch) {
   return cuda::ScratchAllocator{&allocate_scratch, &scratch};
 }
 
-static_assert(cuda::kBadBatchId == static_cast<int>(BadValue::kBatchId) &&
-                  cuda::kBadMeans == static_cast<int>(BadValue::kMeans) &&
-                  cuda::kBadCovs == static_cast<int>(BadValue::kCovs) &&
-                  cuda::kBadOpacities == static_cast<int>(BadValue::kOpacities) &&
-                  cuda::kBadNone == static_cast<int>(BadValue::kNone),
-              "the CUDA kernels' value checks differ from rasterize_bev_gaussians_checks.h");
-
 inline void check_result(const cuda::Result& r, const char* op, const TorchScratch& scratch,
                          const at::Tensor& means, const at::Tensor& covs,
                          const at::Tensor& opacities, const at::Tensor& batch_ids,
@@ -76,8 +64,8 @@ inline void check_result(const cuda::Result& r, const char* op, const TorchScrat
       TORCH_CHECK(false, op, ": allocating scratch memory (", r.where, ") failed");
     case cuda::Status::kBadBatchId:  // the offending row is read back, on the error path only
     case cuda::Status::kBadValue:
-      throw_bad_value(op, static_cast<BadValue>(r.bad_check), r.index, means, covs, opacities,
-                      batch_ids, batch_size);
+      throw_bad_value(op, r.bad_check, r.index, means, covs, opacities, batch_ids,
+                      batch_size);
     default:
       TORCH_CHECK(false, op, ": ", cuda::status_message(r.status), " (", r.where, ")");
   }

@@ -13,6 +13,8 @@ namespace detail {
 namespace {
 
 constexpr int kThreads = 256;
+// (Gaussian i, failed check) is encoded as kNumChecks * i + check.
+constexpr unsigned long long kNumChecks = static_cast<unsigned long long>(BadValue::kNone);
 
 // Unsigned key whose ascending order is descending opacity; -0 and +0 map to one key so they
 // tie (the order is that of a stable sort on -o).
@@ -68,18 +70,19 @@ __global__ void preprocess_kernel(int64_t n, const T* __restrict__ means,
   const T mx = means[2 * i + 0];
   const T my = means[2 * i + 1];
   const T sxx = covs[3 * i + 0], sxy = covs[3 * i + 1], syy = covs[3 * i + 2];
-  int bad = kBadNone;
+  BadValue bad = BadValue::kNone;
   if (b < 0 || b >= batch_size) {
-    bad = kBadBatchId;
+    bad = BadValue::kBatchId;
   } else if (!(finite_(mx) && finite_(my))) {
-    bad = kBadMeans;
+    bad = BadValue::kMeans;
   } else if (!(finite_(sxx) && finite_(sxy) && finite_(syy))) {
-    bad = kBadCovs;
+    bad = BadValue::kCovs;
   } else if (!(finite_(o) && o >= T(0) && o <= T(1))) {
-    bad = kBadOpacities;
+    bad = BadValue::kOpacities;
   }
-  if (bad != kBadNone) {
-    atomicMin(first_bad, static_cast<unsigned long long>(i) * kBadNone + bad);
+  if (bad != BadValue::kNone) {
+    atomicMin(first_bad, static_cast<unsigned long long>(i) * kNumChecks +
+                             static_cast<unsigned long long>(bad));
     return;
   }
   Geometry<T> geo;
@@ -230,10 +233,11 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_CUDA_TRY(cudaMemsetAsync(first_bad, 0xff, sizeof(unsigned long long), stream),
                 "cudaMemsetAsync(error flag)");
 
-  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, preprocess_kernel<T>)(
-      n, in.means, in.covs, in.opacities, in.batch_ids, in.batch_size, height, width, conic,
-      radius, tile_rect, touched, okeys_in, order_in, first_bad);
-  GLSS_LAUNCH_CHECK("preprocess_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(preprocess_kernel<T>, blocks_for(n, kThreads), kThreads, 0, stream,
+                              n, in.means, in.covs, in.opacities, in.batch_ids, in.batch_size,
+                              height, width, conic, radius, tile_rect, touched, okeys_in,
+                              order_in, first_bad),
+                "preprocess_kernel launch");
 
   // Inclusive prefix sum of the per-Gaussian tile counts (int64: cannot overflow).
   std::size_t scan_bytes = 0;
@@ -262,9 +266,9 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                                                   static_cast<int>(8 * sizeof(OKey)), stream),
                   "device::sort_pairs(opacity)");
   }
-  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, rank_kernel)(
-      n, by_opacity ? order_out : nullptr, rank);
-  GLSS_LAUNCH_CHECK("rank_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(rank_kernel, blocks_for(n, kThreads), kThreads, 0, stream, n,
+                              by_opacity ? order_out : nullptr, rank),
+                "rank_kernel launch");
 
   // The number of (Gaussian, tile) pairs sizes the key arrays: read it (and the value
   // check) back to the host. Pageable host memory makes the copy synchronous; the stream
@@ -278,13 +282,13 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                 "cudaMemcpyAsync(error flag)");
   GLSS_CUDA_TRY(cudaStreamSynchronize(stream), "cudaStreamSynchronize(after preprocessing)");
   if (bad != ~0ull) {
-    const int check = static_cast<int>(bad % kBadNone);
-    Result r = failure(check == kBadBatchId ? Status::kBadBatchId : Status::kBadValue,
-                       check == kBadBatchId ? "batch_ids"
-                       : check == kBadMeans ? "means"
-                       : check == kBadCovs  ? "covs"
-                                            : "opacities");
-    r.index = static_cast<int64_t>(bad / kBadNone);
+    const BadValue check = static_cast<BadValue>(bad % kNumChecks);
+    Result r = failure(check == BadValue::kBatchId ? Status::kBadBatchId : Status::kBadValue,
+                       check == BadValue::kBatchId ? "batch_ids"
+                       : check == BadValue::kMeans ? "means"
+                       : check == BadValue::kCovs  ? "covs"
+                                                   : "opacities");
+    r.index = static_cast<int64_t>(bad / kNumChecks);
     r.bad_check = check;
     return r;
   }
@@ -307,10 +311,10 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, ut, &values_in, "tile values"));
   GLSS_RESULT_TRY(take(scratch, ut, &point_list, "point list"));
 
-  GLSS_LAUNCH(blocks_for(n, kThreads), kThreads, 0, stream, duplicate_kernel)(
-      n, in.batch_ids, tile_rect, offsets, touched, rank, tiles_x, tiles_per_sample, rank_bits,
-      keys_in, values_in);
-  GLSS_LAUNCH_CHECK("duplicate_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(duplicate_kernel, blocks_for(n, kThreads), kThreads, 0, stream, n,
+                              in.batch_ids, tile_rect, offsets, touched, rank, tiles_x,
+                              tiles_per_sample, rank_bits, keys_in, values_in),
+                "duplicate_kernel launch");
 
   const int end_bit = rank_bits + tile_bits > 0 ? rank_bits + tile_bits : 1;
   std::size_t sort_bytes = 0;
@@ -326,9 +330,9 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                                                 0, end_bit, stream),
                 "device::sort_pairs(tile keys)");
 
-  GLSS_LAUNCH(blocks_for(total, kThreads), kThreads, 0, stream, ranges_kernel)(
-      total, keys_out, rank_bits, ranges);
-  GLSS_LAUNCH_CHECK("ranges_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(ranges_kernel, blocks_for(total, kThreads), kThreads, 0, stream,
+                              total, keys_out, rank_bits, ranges),
+                "ranges_kernel launch");
   out->point_list = point_list;
   return Result{};
 }

@@ -1,17 +1,18 @@
 // Device helpers and the binning step shared by the forward and backward kernels.
-// CUDA runtime only: no torch / ATen header may be included here. The emulation build
-// (emulation/README.md) compiles the same sources with the host compiler against
-// emulation/cuda_emulation.h instead of the CUDA runtime.
+// CUDA runtime only: no torch / ATen header may be included here. The kernels use the CUDA
+// runtime through <cuda_runtime.h> and CUB (rasterize_bev_gaussians_device_algorithms.cuh)
+// alone, and launch through cudaLaunchKernel (launch_kernel below), so a build that puts
+// other headers of those names first on its include path can compile the same sources with
+// another compiler (the test suite's CUDA emulation, tests/ops/cuda_emulation/README.md).
 #pragma once
 
-#if defined(GLSS_CUDA_EMULATION)
-#include "emulation/cuda_emulation.h"
-#else
 #include <cuda_runtime.h>
-#endif
 
 #include <cstddef>
 #include <cstdint>
+#include <tuple>
+#include <type_traits>
+#include <utility>
 
 #include "rasterize_bev_gaussians_cuda.h"
 
@@ -44,19 +45,29 @@ inline Result failure(Status status, const char* where) {
     if (glss_err_ != cudaSuccess) return detail::cuda_failure(glss_err_, where); \
   } while (0)
 
-// Every kernel launch is written GLSS_LAUNCH(grid, block, shared_bytes, stream, kernel)(args...):
-// `<<<...>>>` under nvcc, the emulator's launcher in the emulation build. The kernel comes
-// last because a template-id such as `kernel<T, CH, kAlpha>` contains commas.
-#if defined(GLSS_CUDA_EMULATION)
-#define GLSS_LAUNCH(grid, block, shared_bytes, stream, ...) \
-  ::glss_emu::launch((grid), (block), (shared_bytes), (stream), __VA_ARGS__)
-#else
-#define GLSS_LAUNCH(grid, block, shared_bytes, stream, ...) \
-  __VA_ARGS__<<<(grid), (block), (shared_bytes), (stream)>>>
-#endif
+// Every kernel launch is launch_kernel(kernel, grid, block, shared_bytes, stream, args...):
+// the arguments are converted to the kernel's parameter types and copied, as `<<<...>>>`
+// does, and handed to the runtime's cudaLaunchKernel. Returns the launch's error, else what
+// cudaGetLastError reports (and clears), as `<<<...>>>` followed by cudaGetLastError would.
+template <typename... Params, std::size_t... I>
+inline cudaError_t launch_with_params(void (*kernel)(Params...), dim3 grid, dim3 block,
+                                      std::size_t shared_bytes, cudaStream_t stream,
+                                      std::tuple<std::decay_t<Params>...>& params,
+                                      std::index_sequence<I...>) {
+  void* args[sizeof...(I) > 0 ? sizeof...(I) : 1] = {static_cast<void*>(&std::get<I>(params))...};
+  const cudaError_t launched = cudaLaunchKernel(kernel, grid, block, args, shared_bytes, stream);
+  const cudaError_t last = cudaGetLastError();
+  return launched != cudaSuccess ? launched : last;
+}
 
-// After a kernel launch: launch-configuration errors show up in cudaGetLastError.
-#define GLSS_LAUNCH_CHECK(where) GLSS_CUDA_TRY(cudaGetLastError(), where)
+template <typename... Params, typename... Args>
+inline cudaError_t launch_kernel(void (*kernel)(Params...), dim3 grid, dim3 block,
+                                 std::size_t shared_bytes, cudaStream_t stream, Args&&... args) {
+  static_assert(sizeof...(Params) == sizeof...(Args), "wrong number of kernel arguments");
+  std::tuple<std::decay_t<Params>...> params(std::forward<Args>(args)...);
+  return launch_with_params(kernel, grid, block, shared_bytes, stream, params,
+                            std::index_sequence_for<Params...>());
+}
 
 // Variadic so that template argument lists with commas pass through.
 #define GLSS_RESULT_TRY(...)                    \

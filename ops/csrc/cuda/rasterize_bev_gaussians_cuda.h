@@ -11,24 +11,16 @@
 // All pointers are device pointers to contiguous row-major arrays.
 #pragma once
 
-#if defined(GLSS_CUDA_EMULATION)
-#include "emulation/cuda_emulation.h"  // the test-only CPU emulation (emulation/README.md)
-#else
 #include <cuda_runtime_api.h>
-#endif
 
 #include <cstddef>
 #include <cstdint>
 
+// kMaxAlpha, kMinAlpha, kMinTransmittance, kFootprintSigmas, BadValue (torch-free).
+#include "../rasterize_bev_gaussians_constants.h"
+
 namespace gaussian_lss {
 namespace cuda {
-
-// Same values as gaussian_lss::kMaxAlpha etc. in ../rasterize_bev_gaussians.h (that header
-// pulls in ATen, so it cannot be included here); the binding static_asserts that they agree.
-constexpr double kMaxAlpha = 0.99;
-constexpr double kMinAlpha = 1.0 / 255.0;
-constexpr double kMinTransmittance = 1e-4;
-constexpr double kFootprintSigmas = 3.0;
 
 // Square tiles of kTileSize x kTileSize pixels, one thread per pixel.
 constexpr int kTileSize = 16;
@@ -62,19 +54,10 @@ struct Result {
   cudaError_t cuda_error = cudaSuccess;
   const char* where = "";  // static string naming the step that failed
   int64_t index = -1;      // kBadBatchId / kBadValue: the offending Gaussian (see bad_check)
-  int bad_check = -1;      // which check it failed: kBadBatchId .. kBadOpacities below
+  BadValue bad_check = BadValue::kNone;  // which check of the input contract it failed
 
   bool ok() const { return status == Status::kOk; }
 };
-
-// The per-Gaussian value checks, in the order they are made (the same as
-// gaussian_lss::BadValue in ../rasterize_bev_gaussians_checks.h, which the binding
-// static_asserts): the first failing one of the lowest failing Gaussian is reported.
-constexpr int kBadBatchId = 0;
-constexpr int kBadMeans = 1;
-constexpr int kBadCovs = 2;
-constexpr int kBadOpacities = 3;
-constexpr int kBadNone = 4;  // also the number of checks
 
 // Human-readable name of a status (static string).
 const char* status_message(Status status);

@@ -80,9 +80,10 @@ __global__ void __launch_bounds__(kBlockSize)
 template <typename T, int CH, bool kAlphaBlend>
 Result launch_forward(const RenderParams<T>& p, int64_t num_blocks, const ForwardOutputs<T>& o,
                       cudaStream_t stream) {
-  GLSS_LAUNCH(static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream,
-              render_forward_kernel<T, CH, kAlphaBlend>)(p, o.out, o.final_T, o.n_contrib);
-  GLSS_LAUNCH_CHECK("render_forward_kernel launch");
+  GLSS_CUDA_TRY(launch_kernel(render_forward_kernel<T, CH, kAlphaBlend>,
+                              static_cast<unsigned int>(num_blocks), kBlockSize, 0, stream, p,
+                              o.out, o.final_T, o.n_contrib),
+                "render_forward_kernel launch");
   return Result{};
 }
 

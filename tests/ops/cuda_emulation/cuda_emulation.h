@@ -1,8 +1,10 @@
-// CUDA execution model on the CPU, for the emulation build of the kernels in ../*.cu only
-// (see README.md here). It stands in for <cuda_runtime.h> when GLSS_CUDA_EMULATION is defined:
-// the same .cu files then compile as C++ with the host compiler, and every kernel launch
-// (GLSS_LAUNCH in ../rasterize_bev_gaussians_common.cuh) runs a grid of blocks on the calling
-// OS thread, one block after another, each block's threads as cooperative fibers.
+// CUDA execution model on the CPU, for the test suite's emulation build of the kernels in
+// ops/csrc/cuda/*.cu (README.md here). include/cuda_runtime.h and include/cuda_runtime_api.h
+// stand in for the CUDA runtime's headers with this one (the emulation build puts include/
+// first on its include path): the same .cu files then compile as C++ with the host compiler,
+// and every kernel launch (cudaLaunchKernel, which the kernels' launch_kernel calls) runs a
+// grid of blocks on the calling OS thread, one block after another, each block's threads as
+// cooperative fibers.
 //
 // Why fibers on one OS thread and not one OS thread per CUDA thread:
 // - `__shared__` can simply be a function-local `static`: only one block runs at a time, and
@@ -23,10 +25,6 @@
 #include <tuple>
 #include <type_traits>
 #include <utility>
-
-#ifndef GLSS_CUDA_EMULATION
-#error "cuda_emulation.h is for the emulation build only (define GLSS_CUDA_EMULATION)"
-#endif
 
 // ---------------------------------------------------------------------------------------------
 // Qualifiers. `__shared__` variables are declared inside kernels; as function-local statics they
@@ -258,52 +256,50 @@ inline long long __double_as_longlong(double a) {
 // expf, exp, ceilf, fabsf, floor, fmax, fmin... are <cmath>'s.
 
 // ---------------------------------------------------------------------------------------------
-// Kernel launch: GLSS_LAUNCH(grid, block, shmem, stream, kernel)(args...) runs `kernel` on the
-// whole grid before it returns. Arguments are converted to the kernel's parameter types and
-// copied once, as CUDA copies them into the launch's parameter buffer.
+// Kernel launch: cudaLaunchKernel(kernel, grid, block, args, shmem, stream) runs `kernel` on the
+// whole grid before it returns. args[i] points to the value of the kernel's i-th parameter (the
+// runtime API's convention); the values are copied once, as CUDA copies them into the launch's
+// parameter buffer. Returns the launch's error (also kept for cudaGetLastError).
 
 namespace glss_emu {
 
 using BodyFn = void (*)(void* closure);
 // Runs `body(closure)` for every thread of every block; records launch errors for
-// cudaGetLastError. Holds the launch lock while the grid runs.
-void run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t stream,
-              BodyFn body, void* closure);
+// cudaGetLastError and returns them. Holds the launch lock while the grid runs.
+cudaError_t run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t stream,
+                     BodyFn body, void* closure);
 
 template <typename... Params>
-class Launcher {
- public:
-  using Kernel = void (*)(Params...);
-  Launcher(Kernel kernel, dim3 grid, dim3 block, std::size_t shmem, cudaStream_t stream)
-      : kernel_(kernel), grid_(grid), block_(block), shmem_(shmem), stream_(stream) {}
-
-  template <typename... Args>
-  void operator()(Args&&... args) const {
-    static_assert(sizeof...(Args) == sizeof...(Params), "wrong number of kernel arguments");
-    Closure closure{kernel_, std::tuple<std::decay_t<Params>...>(std::forward<Args>(args)...)};
-    run_grid(grid_, block_, shmem_, stream_, &Closure::invoke, &closure);
+struct Closure {
+  void (*kernel)(Params...);
+  std::tuple<std::decay_t<Params>...> params;
+  static void invoke(void* self) {
+    auto* c = static_cast<Closure*>(self);
+    std::apply(c->kernel, c->params);
   }
-
- private:
-  struct Closure {
-    Kernel kernel;
-    std::tuple<std::decay_t<Params>...> params;
-    static void invoke(void* self) {
-      auto* c = static_cast<Closure*>(self);
-      std::apply(c->kernel, c->params);
-    }
-  };
-  Kernel kernel_;
-  dim3 grid_, block_;
-  std::size_t shmem_;
-  cudaStream_t stream_;
 };
 
-template <typename... Params>
-Launcher<Params...> launch(dim3 grid, dim3 block, std::size_t shmem, cudaStream_t stream,
-                           void (*kernel)(Params...)) {
-  return Launcher<Params...>(kernel, grid, block, shmem, stream);
+template <typename... Params, std::size_t... I>
+cudaError_t launch(void (*kernel)(Params...), dim3 grid, dim3 block, void** args,
+                   std::size_t shmem, cudaStream_t stream, std::index_sequence<I...>) {
+  Closure<Params...> closure{
+      kernel, std::tuple<std::decay_t<Params>...>(
+                  *static_cast<const std::decay_t<Params>*>(args[I])...)};
+  return run_grid(grid, block, shmem, stream, &Closure<Params...>::invoke, &closure);
 }
+
+}  // namespace glss_emu
+
+// The runtime's typed overload (cuda_runtime.h has `template <class T> cudaLaunchKernel(const T*
+// func, ...)`): the kernel's parameter types come from its type.
+template <typename... Params>
+cudaError_t cudaLaunchKernel(void (*kernel)(Params...), dim3 grid, dim3 block, void** args,
+                             std::size_t shmem = 0, cudaStream_t stream = nullptr) {
+  return glss_emu::launch(kernel, grid, block, args, shmem, stream,
+                          std::index_sequence_for<Params...>());
+}
+
+namespace glss_emu {
 
 // Order in which the scheduler runs the runnable threads of a block: 0 ascending thread index
 // (the default), 1 descending. Results of correct kernels do not depend on it.

@@ -1,12 +1,12 @@
 // Test-only torch registration of the CUDA emulation (README.md): the ops
 // gaussian_lss_emulated::rasterize_bev_gaussians_{forward,backward}, with the schemas of
-// gaussian_lss, run the CUDA launchers (compiled from the .cu files against the emulation
-// layer) on CPU tensors, through the same torch side as the CUDA build
-// (../rasterize_bev_gaussians_binding.h). set_schedule(order) picks the order in which each
-// block's threads are scheduled (0 ascending, 1 descending).
+// gaussian_lss, run the CUDA launchers (compiled from ops/csrc/cuda/*.cu against the
+// emulation's include/) on CPU tensors, through the same torch side as the CUDA build
+// (ops/csrc/cuda/rasterize_bev_gaussians_binding.h). set_schedule(order) picks the order in
+// which each block's threads are scheduled (0 ascending, 1 descending).
 #include <torch/library.h>
 
-#include "../rasterize_bev_gaussians_binding.h"
+#include "cuda/rasterize_bev_gaussians_binding.h"
 
 namespace gaussian_lss {
 namespace {

@@ -425,8 +425,8 @@ int warp_vote(unsigned int mask, int predicate, bool all) {
 // ---------------------------------------------------------------------------------------------
 // Launch.
 
-void run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t /*stream*/,
-              BodyFn body, void* closure) {
+cudaError_t run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared,
+                     cudaStream_t /*stream*/, BodyFn body, void* closure) {
   std::lock_guard<std::mutex> lock(launch_mutex);
   const uint64_t threads = uint64_t{block.x} * block.y * block.z;
   if (threads == 0 || threads > kMaxThreads || block.z > 64 || grid.x == 0 || grid.y == 0 ||
@@ -436,11 +436,11 @@ void run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t /*
                   std::to_string(grid.y) + "x" + std::to_string(grid.z) + ", block " +
                   std::to_string(block.x) + "x" + std::to_string(block.y) + "x" +
                   std::to_string(block.z) + ")");
-    return;
+    return cudaErrorInvalidConfiguration;
   }
   if (current_fiber != nullptr) {
     set_error(cudaErrorLaunchFailure, "kernel launch from inside a kernel is not emulated");
-    return;
+    return cudaErrorLaunchFailure;
   }
   tsan_ignore_begin();
 #if GLSS_EMU_TSAN
@@ -473,6 +473,7 @@ void run_grid(dim3 grid, dim3 block, std::size_t dynamic_shared, cudaStream_t /*
 #endif
   }
   tsan_ignore_end();
+  return ok ? cudaSuccess : cudaErrorLaunchFailure;
 }
 
 void set_schedule(int order) {

@@ -1,6 +1,6 @@
 // Standalone driver of the emulated CUDA launchers, built with -fsanitize=thread by the race
 // check (README.md, tests/ops/test_cuda_emulation.py). No torch: it calls the torch-free
-// launchers of ../rasterize_bev_gaussians_cuda.h on host arrays.
+// launchers of ops/csrc/cuda/rasterize_bev_gaussians_cuda.h on host arrays.
 //
 //   tsan_driver kernels        forward + backward, both blends, float and double, on a small
 //                              scene with several tiles, shared batches and channel chunks
@@ -17,7 +17,7 @@
 #include <string>
 #include <vector>
 
-#include "../rasterize_bev_gaussians_common.cuh"
+#include "cuda/rasterize_bev_gaussians_common.cuh"
 
 namespace {
 
@@ -118,8 +118,8 @@ __global__ void neighbour_kernel(int* out) {
 template <bool kBarrier>
 int run_selftest() {
   std::vector<int> out(64, -1);
-  GLSS_LAUNCH(1, 64, 0, nullptr, neighbour_kernel<kBarrier>)(out.data());
-  const cudaError_t err = cudaGetLastError();
+  const cudaError_t err =
+      detail::launch_kernel(neighbour_kernel<kBarrier>, 1, 64, 0, nullptr, out.data());
   if (err != cudaSuccess) {
     std::fprintf(stderr, "selftest launch failed: %s\n", cudaGetErrorString(err));
     return 1;
@@ -137,8 +137,7 @@ __global__ void divergent_kernel(int* out) {
 // Prints the launch error; exits 0 only when the launch failed as it must.
 int run_divergent() {
   std::vector<int> out(64, 0);
-  GLSS_LAUNCH(1, 64, 0, nullptr, divergent_kernel)(out.data());
-  const cudaError_t err = cudaGetLastError();
+  const cudaError_t err = detail::launch_kernel(divergent_kernel, 1, 64, 0, nullptr, out.data());
   std::printf("divergent launch: %s\n", cudaGetErrorString(err));
   return err == cudaErrorLaunchFailure ? 0 : 1;
 }

@@ -1,0 +1,3 @@
+// The exact CUDA source ops/csrc/cuda/rasterize_bev_gaussians_binning.cu, compiled as C++ by the
+// host compiler against the emulation's include/ (README.md). No code of its own.
+#include "cuda/rasterize_bev_gaussians_binning.cu"
