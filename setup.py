@@ -1,4 +1,9 @@
-"""Build of the GaussianLSS plugin and its `ops._C` extension.
+"""Build of the GaussianLSS plugin and its op package with the `gaussianlss_ops._C` extension.
+
+The op's sources stay in the repository's `ops/` folder; they install as the top-level package
+`gaussianlss_ops` (`package_dir`), so the distribution claims no generic name such as `ops`
+(an unrelated PyPI package). In a source checkout the root's `gaussianlss_ops.py` maps the
+same name onto `ops/` (not installed).
 
 The extension always gets the C++ CPU kernel. It also gets the CUDA kernels when
 ``FORCE_CUDA=1``, or when torch was built with CUDA and a CUDA toolkit is found
@@ -79,7 +84,7 @@ def make_extensions():
           f'{len(sources)} sources')
     return [
         extension(
-            name='ops._C',
+            name='gaussianlss_ops._C',  # built into ops/ (package_dir below)
             sources=sources,
             include_dirs=[osp.join(ROOT, CSRC)],
             define_macros=define_macros,
@@ -92,11 +97,10 @@ def make_extensions():
 def main():
     from torch.utils.cpp_extension import BuildExtension
     setup(
-        packages=find_namespace_packages(
-            include=['ops', 'ops.*', 'projects.GaussianLSS.gaussianlss',
-                     'projects.GaussianLSS.gaussianlss.*',
-                     'projects.GaussianLSS.nuscenes_synthetic'],
-            exclude=['ops.csrc*']),
+        packages=['gaussianlss_ops'] + find_namespace_packages(
+            include=['projects.GaussianLSS.gaussianlss', 'projects.GaussianLSS.gaussianlss.*',
+                     'projects.GaussianLSS.nuscenes_synthetic']),
+        package_dir={'gaussianlss_ops': 'ops'},
         ext_modules=make_extensions(),
         cmdclass={'build_ext': BuildExtension.with_options(use_ninja=True)},
     )

@@ -1,8 +1,11 @@
-"""Gaussian BEV splatting op of GaussianLSS.
+"""Gaussian BEV splatting op of GaussianLSS, installed as the package ``gaussianlss_ops``.
 
-``from ops import rasterize_bev_gaussians`` works without the compiled extension ``ops._C``;
-the first call then raises an error that names the build command (see
-:mod:`ops._extension`). :func:`rasterize_bev_gaussians_reference` is the pure-PyTorch twin.
+The sources live in the repository's ``ops/`` folder (setup.py's ``package_dir``; in a source
+checkout the root's ``gaussianlss_ops.py`` maps the name onto the folder).
+``from gaussianlss_ops import rasterize_bev_gaussians`` works without the compiled extension
+(``ops/_C*.so``); the first call then raises an error that names the build command (see
+:mod:`gaussianlss_ops._extension`). :func:`rasterize_bev_gaussians_reference` is the
+pure-PyTorch twin.
 """
 from ._extension import has_cuda_kernels, has_ops
 from .rasterize import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state

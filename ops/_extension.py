@@ -1,9 +1,10 @@
-"""Lazy loading of the compiled ``ops._C`` library (schema, CPU/CUDA kernels, autograd).
+"""Lazy loading of the compiled ``gaussianlss_ops._C`` library (``ops/_C*.so``: schema,
+CPU/CUDA kernels, autograd).
 
-Importing :mod:`ops` never loads or builds anything, so configs that merely import the plugin
-work on machines without the compiled library. The library is loaded on the first call of an
-op; when it is missing or broken, that call raises :class:`RuntimeError` naming the build
-command and carrying the original load error.
+Importing :mod:`gaussianlss_ops` never loads or builds anything, so configs that merely import
+the plugin work on machines without the compiled library. The library is loaded on the first
+call of an op; when it is missing or broken, that call raises :class:`RuntimeError` naming the
+build command and carrying the original load error.
 """
 from __future__ import annotations
 
@@ -67,14 +68,15 @@ def has_ops() -> bool:
 
 
 def ensure_loaded() -> None:
-    """Loads ``ops._C`` or raises RuntimeError with the build command and the cause."""
+    """Loads ``gaussianlss_ops._C`` or raises RuntimeError naming the build command and cause."""
     if _loaded:  # lock-free once loaded, so torch.compile traces through the wrapper
         return
     _load()
     if not _loaded:
         raise RuntimeError(
-            f'ops.rasterize_bev_gaussians needs the compiled extension ops._C, which could not '
-            f'be loaded ({type(_error).__name__}: {_error}); {BUILD_HINT}') from _error
+            f'gaussianlss_ops.rasterize_bev_gaussians needs the compiled extension ops/_C*.so, '
+            f'which could not be loaded ({type(_error).__name__}: {_error}); {BUILD_HINT}'
+        ) from _error
 
 
 def has_cuda_kernels() -> bool:

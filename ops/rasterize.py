@@ -1,4 +1,5 @@
-"""Differentiable splatting of 2D Gaussians onto a BEV grid (``ops.rasterize_bev_gaussians``)."""
+"""Differentiable splatting of 2D Gaussians onto a BEV grid
+(``gaussianlss_ops.rasterize_bev_gaussians``)."""
 from __future__ import annotations
 
 import torch

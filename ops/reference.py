@@ -1,4 +1,4 @@
-"""Pure-PyTorch reference of :func:`ops.rasterize_bev_gaussians`.
+"""Pure-PyTorch reference of :func:`gaussianlss_ops.rasterize_bev_gaussians`.
 
 It follows the op's definition literally (one dense ``(pixels, Gaussians)`` weight matrix per
 pixel tile, ``cumprod`` for the transmittance) and is differentiable through autograd, with
@@ -223,7 +223,8 @@ def reference_forward(means: Tensor, covs: Tensor, features: Tensor, opacities: 
 def rasterize_bev_gaussians_reference(means: Tensor, covs: Tensor, features: Tensor,
                                       opacities: Tensor, batch_ids: Tensor, batch_size: int,
                                       height: int, width: int, blend: str = 'alpha') -> Tensor:
-    """PyTorch twin of :func:`ops.rasterize_bev_gaussians` (same arguments, same result).
+    """PyTorch twin of :func:`gaussianlss_ops.rasterize_bev_gaussians` (same arguments and
+    result).
 
     Args:
         means: (N, 2) BEV pixel coordinates (x = column, y = row), pixels.

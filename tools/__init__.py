@@ -12,6 +12,7 @@ Every script also runs as a file from any working directory (``python tools/trai
 
 It does nothing when the module is imported as ``tools.<name>`` (or run with ``python -m``).
 The editable install (``pip install -e .``) does not replace it: it installs ``projects`` and
-``ops`` only, and they point at the checkout that was installed, which need not be the one a
-script runs from (a second clone or ``git worktree``).
+``gaussianlss_ops`` only, and they point at the checkout that was installed, which need not be
+the one a script runs from (a second clone or ``git worktree``). With the root on ``sys.path``,
+the root's ``gaussianlss_ops.py`` loads this checkout's ``ops/`` folder under that name.
 """

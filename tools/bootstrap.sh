@@ -154,7 +154,8 @@ if ! "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-build-isolation
   die "building the ops/ extension failed (last lines above, full log: $OPS_LOG)" \
     "Rebuild by hand with: $VENV/bin/python setup.py build_ext --inplace"
 fi
-# (setuptools' editable mode builds ops/_C*.so in place, where `import ops` finds it.)
+# (setuptools' editable mode builds ops/_C*.so in place, where `import gaussianlss_ops` finds it:
+# the install maps that package name onto the ops/ folder.)
 
 # -- the environment must be whole: locked versions, pip check, every locked module imports ------
 say "checking the environment (tools/check_env.py: versions, pip check, imports)"

@@ -1,7 +1,7 @@
 """GPU-side checks of the CUDA Gaussian BEV splatting kernels (run by tools/cuda_check.sh).
 
 Independent of the test suite: it calls the dispatcher ops directly, so it needs only torch and
-the built ``ops/_C*.so`` (no mmcv / mmdet3d, no ``ops`` Python wrapper).
+the built ``ops/_C*.so`` (no mmcv / mmdet3d, no ``gaussianlss_ops`` Python wrapper).
 
 Sub-commands (each prints a plain-text table to stdout):
     env      torch / CUDA / GPU description.

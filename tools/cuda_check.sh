@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU check, for a machine with a GPU, torch and nvcc (no network needed): builds ops._C
+# The GPU check, for a machine with a GPU, torch and nvcc (no network needed): builds ops/_C*.so
 # with the CUDA kernels in place, runs the op tests (CPU against CUDA, gradcheck on CUDA), the
 # direct CUDA-vs-CPU comparison of tools/cuda_check.py, the op benchmark when
 # tools/benchmarks/benchmark_rasterize.py exists, and, when mmcv / mmdet / mmdet3d import, the

@@ -11,7 +11,7 @@ baseline with ``configs/quickstart/lss_quickstart_cpu.py`` (the ``lss_*`` config
 the view transformer). Multi-GPU:
 ``bash tools/dist_train.sh CONFIG GPUS`` (torchrun; on a machine without CUDA the ranks run
 on CPU with gloo). It runs from any working directory: the configs'
-``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``ops`` import from this
+``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``gaussianlss_ops`` import from this
 checkout (see tools/__init__.py). ``--amp`` needs a CUDA device (mmengine's
 ``AmpOptimWrapper``); without one train.py stops before building the Runner.
 """

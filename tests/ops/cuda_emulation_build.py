@@ -54,7 +54,7 @@ def load_emulated_ops(verbose: bool = False) -> str:
         name=LIBRARY_NAME,
         sources=[str(EMULATION / 'emulated_binding.cpp'), str(RUNTIME_SOURCE)]
         + [str(s) for s in KERNEL_SOURCES],
-        # Hidden symbols: with a CUDA build of ops._C in the same process, the emulated
+        # Hidden symbols: with a CUDA build of gaussianlss_ops._C in the same process, the emulated
         # gaussian_lss::cuda::rasterize_* must not bind to the real launchers (or vice versa).
         extra_cflags=['-O2', '-fvisibility=hidden'] + COMMON_FLAGS,
         build_directory=str(BUILD),

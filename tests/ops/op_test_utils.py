@@ -5,7 +5,7 @@ import math
 
 import torch
 
-from ops import rasterize_bev_gaussians
+from gaussianlss_ops import rasterize_bev_gaussians
 
 
 def assert_same_bits_across_thread_counts(means, covs, feats, opac, batch_ids, batch_size,

@@ -19,15 +19,15 @@ import math
 import pytest
 import torch
 
-from ops import _extension
-from ops.reference import reference_forward
+from gaussianlss_ops import _extension
+from gaussianlss_ops.reference import reference_forward
 
 import cuda_emulation_build
 from op_test_utils import hostile_gaussians
 from test_rasterize_bev_gaussians import random_gaussians
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
-                                reason='ops._C is not built (python setup.py build_ext --inplace)')
+                                reason='ops/_C*.so is not built (setup.py build_ext --inplace)')
 
 GRAD_RTOL = {torch.float32: 2e-5, torch.float64: 1e-12}
 # Reference (autograd through a dense PyTorch evaluation) against the kernels.

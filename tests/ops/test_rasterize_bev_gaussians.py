@@ -1,5 +1,5 @@
-"""Tests of ops.rasterize_bev_gaussians: kernels against the PyTorch reference (the oracle),
-the compositing rules (order, ties, T < 1e-4 stop, invalid Gaussians), gradients (reference
+"""Tests of gaussianlss_ops.rasterize_bev_gaussians: kernels against the PyTorch reference (the
+oracle), the compositing rules (order, ties, T < 1e-4 stop, invalid Gaussians), gradients (reference
 comparison with random cotangents, float64 gradcheck), registration and bad input.
 
 CUDA variants run only where torch.cuda.is_available() (the suite's conftest skips items
@@ -12,14 +12,14 @@ import math
 import pytest
 import torch
 
-import ops
-from ops import _extension
-from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
-from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+import gaussianlss_ops
+from gaussianlss_ops import _extension
+from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
+from gaussianlss_ops.reference import rasterize_bev_gaussians_reference, reference_forward
 from op_test_utils import assert_same_bits_across_thread_counts
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
-                                reason='ops._C is not built (python setup.py build_ext --inplace)')
+                                reason='ops/_C*.so is not built (setup.py build_ext --inplace)')
 
 DEVICES = ['cpu', pytest.param('cuda', marks=pytest.mark.cuda)]
 OP = torch.ops.gaussian_lss
@@ -76,8 +76,8 @@ def test_schema_and_registration():
     for name in ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward'):
         for key in ('CPU', 'Autograd'):
             assert torch._C._dispatch_has_kernel_for_dispatch_key(f'gaussian_lss::{name}', key)
-    assert ops.has_ops()
-    assert ops.has_cuda_kernels() == torch._C._dispatch_has_kernel_for_dispatch_key(
+    assert gaussianlss_ops.has_ops()
+    assert gaussianlss_ops.has_cuda_kernels() == torch._C._dispatch_has_kernel_for_dispatch_key(
         'gaussian_lss::rasterize_bev_gaussians_forward', 'CUDA')
 
 

@@ -21,13 +21,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from ops import _extension
-from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
-from ops.reference import rasterize_bev_gaussians_reference, reference_forward
+from gaussianlss_ops import _extension
+from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
+from gaussianlss_ops.reference import rasterize_bev_gaussians_reference, reference_forward
 from op_test_utils import assert_same_bits_across_thread_counts
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
-                                reason='ops._C is not built (python setup.py build_ext --inplace)')
+                                reason='ops/_C*.so is not built (setup.py build_ext --inplace)')
 
 
 def elongated_gaussians(n: int, channels: int, height: int, width: int, batch: int,
@@ -230,7 +230,7 @@ def test_backward_state_is_used_and_optional():
 
 _ISA_SCRIPT = r"""
 import sys, torch
-from ops import _extension
+from gaussianlss_ops import _extension
 sys.path.insert(0, sys.argv[2])
 from test_rasterize_cpu_paths import elongated_gaussians
 _extension.ensure_loaded()

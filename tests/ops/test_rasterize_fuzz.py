@@ -1,6 +1,6 @@
-"""Fuzz tests of ops.rasterize_bev_gaussians (CPU kernel) under hostile input, against the
-PyTorch reference (ops/reference.py), and of the value contract (docs/ops.md, "Input
-contract").
+"""Fuzz tests of gaussianlss_ops.rasterize_bev_gaussians (CPU kernel) under hostile input,
+against the PyTorch reference (ops/reference.py), and of the value contract (docs/ops.md,
+"Input contract").
 
 Thousands of small cases, from a fixed seed: every sample of an op call is one case (0 to 7
 Gaussians from op_test_utils.hostile_gaussians: degenerate, huge and tiny covariances, means
@@ -38,14 +38,14 @@ import re
 import pytest
 import torch
 
-from ops import _extension
-from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
-from ops.reference import (check_values, rasterize_bev_gaussians_reference,
-                           reference_forward)
+from gaussianlss_ops import _extension
+from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_with_state
+from gaussianlss_ops.reference import (check_values, rasterize_bev_gaussians_reference,
+                                       reference_forward)
 from op_test_utils import hostile_gaussians
 
 pytestmark = pytest.mark.skipif(not _extension.has_ops(),
-                                reason='ops._C is not built (python setup.py build_ext --inplace)')
+                                reason='ops/_C*.so is not built (setup.py build_ext --inplace)')
 
 SEED = 20250214
 CALLS = 12             # op calls per (dtype, blend); 64 cases each

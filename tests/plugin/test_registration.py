@@ -73,15 +73,15 @@ def test_plugin_imports_without_compiled_ops(repo_root, tmp_path):
         import sys, importlib.abc
         class HideExtension(importlib.abc.MetaPathFinder):
             def find_spec(self, name, path=None, target=None):
-                if name == 'ops._C':
-                    raise ImportError('simulated: ops._C was not built')
+                if name == 'gaussianlss_ops._C':
+                    raise ImportError('simulated: gaussianlss_ops._C was not built')
                 return None
         sys.meta_path.insert(0, HideExtension())
         sys.path.insert(0, {str(repo_root)!r})
         import projects.GaussianLSS.gaussianlss  # noqa: F401
-        import ops
+        import gaussianlss_ops
         try:
-            ops.rasterize_bev_gaussians
+            gaussianlss_ops.rasterize_bev_gaussians
         except Exception as err:
             raise SystemExit(f'accessing the op failed before its first call: {{err!r}}')
         print('imported')

@@ -7,7 +7,7 @@ import torch
 from test_camera_geometry import expected_point
 from vt_helpers import NET_SIZE, make_metas, stack_meta
 
-from ops import rasterize_bev_gaussians
+from gaussianlss_ops import rasterize_bev_gaussians
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
 from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg

@@ -1,4 +1,4 @@
-"""Benchmark of ``ops.rasterize_bev_gaussians`` on GaussianLSS-shaped input.
+"""Benchmark of ``gaussianlss_ops.rasterize_bev_gaussians`` on GaussianLSS-shaped input.
 
 Input: 6 cameras x 28 x 60 feature pixels = 10,080 Gaussians with C = 128 features. Each
 feature pixel's ray through a nuScenes camera rig (the real intrinsics/extrinsics of
@@ -39,7 +39,7 @@ if not __package__:  # run as a file: import from this checkout (see tools/__ini
 
 REPO = Path(__file__).resolve().parents[2]
 
-from ops import rasterize_bev_gaussians, rasterize_bev_gaussians_reference  # noqa: E402
+from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_reference  # noqa: E402
 
 SAMPLE_DIR = REPO.parent / 'shared' / 'data' / 'nuscenes_sample'
 CAMERAS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',

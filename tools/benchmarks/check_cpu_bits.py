@@ -9,7 +9,7 @@ current build and reports, per ISA, how many tensors differ in any bit. Only the
 Python API is used (``rasterize_bev_gaussians_with_state`` + ``torch.autograd.grad``), so a
 file saved with one schema of the raw ops can be compared against a build with another.
 
-Usage (from the repo root, with ops/_C built):
+Usage (from the repo root, with ops/_C*.so built):
     python tools/benchmarks/check_cpu_bits.py save /tmp/before.pt
     ... change and rebuild ...
     python tools/benchmarks/check_cpu_bits.py compare /tmp/before.pt
@@ -30,7 +30,14 @@ _WORKER = r'''
 import sys, torch
 sys.path[:0] = [sys.argv[2], sys.argv[2] + '/tools/benchmarks']
 import benchmark_rasterize as br
-from ops import _extension, rasterize_bev_gaussians_with_state
+import importlib, os
+# The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
+# before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
+# another checkout's).
+_pkg = importlib.import_module(
+    'gaussianlss_ops' if os.path.isfile(os.path.join(sys.argv[2], 'gaussianlss_ops.py')) else 'ops')
+_extension = importlib.import_module(_pkg.__name__ + '._extension')
+rasterize_bev_gaussians_with_state = _pkg.rasterize_bev_gaussians_with_state
 _extension.ensure_loaded()
 torch.set_num_threads(2)
 

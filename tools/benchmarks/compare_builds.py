@@ -30,7 +30,12 @@ import json, sys, time, torch
 root, mode, arg = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 sys.path[:0] = [root, root + '/tools/benchmarks']
 import benchmark_rasterize as br
-from ops import _extension
+import importlib, os
+# The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
+# before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
+# another checkout's).
+_pkg = 'gaussianlss_ops' if os.path.isfile(os.path.join(root, 'gaussianlss_ops.py')) else 'ops'
+_extension = importlib.import_module(_pkg + '._extension')
 _extension.ensure_loaded()
 _fwd, _bwd = (torch.ops.gaussian_lss.rasterize_bev_gaussians_forward,
               torch.ops.gaussian_lss.rasterize_bev_gaussians_backward)

@@ -2,8 +2,8 @@
 
 Importing it registers every module of the plugin in mmdet3d's registries; configs do so
 with ``custom_imports = dict(imports=['projects.GaussianLSS.gaussianlss'])``. It does not
-need the compiled ``ops._C`` extension: the splatting op reports a missing build at its
-first call.
+need the compiled extension of ``gaussianlss_ops`` (``ops/_C*.so``): the splatting op reports a
+missing build at its first call.
 """
 from . import (backbones, bev_decoders, data_preprocessors, datasets, detectors, engine,
                evaluation, heads, losses, necks, segmentors, task_modules, view_transforms)

@@ -1,7 +1,7 @@
 """View transformers: image features + camera geometry -> BEV features.
 
 * :class:`GaussianLSSTransform` — GaussianLSS: per-pixel depth Gaussians splatted with
-  ``ops.rasterize_bev_gaussians`` at several BEV scales, fused.
+  ``gaussianlss_ops.rasterize_bev_gaussians`` at several BEV scales, fused.
 * :class:`LSSBaselineTransform` — Lift-Splat-Shoot (depth x context, sum pooling) on the same
   geometry and grid.
 * :mod:`.camera_geometry` — the pixel grid, rays and the exact inverse of the camera model

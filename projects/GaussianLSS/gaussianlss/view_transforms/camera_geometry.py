@@ -35,7 +35,7 @@ Conventions (see the module docstring of ``datasets/geometry.py``):
   x and ``H`` rows along y; a metric point ``(x, y)`` has the continuous pixel coordinates
   ``(u, v) = ((x - x_min) W / (x_max - x_min), (y - y_min) H / (y_max - y_min))`` (pixel
   ``(r, c)`` covers ``[c, c+1) x [r, r+1)``, its centre is ``(c + 0.5, r + 0.5)``), the
-  convention of ``ops.rasterize_bev_gaussians`` (x = column, y = row).
+  convention of ``gaussianlss_ops.rasterize_bev_gaussians`` (x = column, y = row).
 """
 from __future__ import annotations
 

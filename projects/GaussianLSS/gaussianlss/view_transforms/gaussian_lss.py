@@ -22,8 +22,8 @@ per metre, the 2D Gaussian is ``\mu' = S (\mu_{xy} - (x_{min}, y_{min}))`` and
 ``\Sigma' = S \Sigma_{xy} S^T + \delta I`` with a small dilation ``\delta`` (default
 0.3 px², as 3D Gaussian splatting's low-pass filter), which also makes the rank-one
 covariance positive definite. Gaussians with opacity below ``opacity_threshold`` are dropped
-before splatting; the rest are splatted with ``ops.rasterize_bev_gaussians`` at every scale of
-``bev_scales`` and fused (:class:`.common.MultiScaleFusion`).
+before splatting; the rest are splatted with ``gaussianlss_ops.rasterize_bev_gaussians`` at every
+scale of ``bev_scales`` and fused (:class:`.common.MultiScaleFusion`).
 
 The paper's ablation "directly predicting a fixed spatial extent instead of modeling the
 uncertainty" ("Ablations with Error Tolerance"; Figure 4's red dot at ``k = 1``: 37.0 vs 38.3
@@ -42,7 +42,7 @@ import torch.nn.functional as F
 from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
-from ops import rasterize_bev_gaussians
+from gaussianlss_ops import rasterize_bev_gaussians
 from .camera_geometry import CameraRays, bev_pixels_per_metre
 from ..structures import CameraInputs, ViewTransformAux
 from .common import ViewTransformBase, make_branch
@@ -224,7 +224,7 @@ class GaussianLSSTransform(ViewTransformBase):
     (``out_channels``), depth logits over ``num_depth_bins`` bins and an opacity (sigmoid).
     The depth distribution ``p = softmax(logits)`` along the pixel's ray becomes one Gaussian
     (module docstring), dropped if its opacity is below ``opacity_threshold``, else splatted
-    with ``ops.rasterize_bev_gaussians`` at each grid of ``bev_scales``; the renders are
+    with ``gaussianlss_ops.rasterize_bev_gaussians`` at each grid of ``bev_scales``; the renders are
     upsampled to the finest grid and fused (:class:`.common.MultiScaleFusion`; with one scale,
     e.g. ``bev_scales=(200,)``, the render is the output, as in the official code).
 
