@@ -17,3 +17,13 @@ model = dict(
     # prior most scores are still under 0.05, and the devkit's evaluation fails on a
     # submission without any box (nuscenes.eval.common.loaders: 'Invalid box type: None')
     test_cfg=dict(_delete_=True, max_num=300, score_threshold=0.0))
+
+# the learning rate of the BEVDet quickstart before it went to 5e-3 (calibrated for this head;
+# the BEVDet one is not)
+lr = 2e-3
+optim_wrapper = dict(optimizer=dict(lr=lr))
+param_scheduler = [
+    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=40),
+    dict(type='CosineAnnealingLR', T_max=_base_.max_epochs, eta_min=lr * 2e-2, by_epoch=True,
+         begin=0, end=_base_.max_epochs, convert_to_iter_based=True),
+]

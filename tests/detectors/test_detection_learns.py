@@ -28,7 +28,7 @@ REPO = Path(__file__).resolve().parents[2]
 QUICKSTART = REPO / 'configs' / 'quickstart'
 # detector -> (config, training steps, learning rate x the config's, lowest score counted)
 DETECTORS = {
-    'bevdet_centerhead': (QUICKSTART / 'bevdet_quickstart_cpu.py', 900, 2.5, 0.2),
+    'bevdet_centerhead': (QUICKSTART / 'bevdet_quickstart_cpu.py', 900, 1.0, 0.2),
     'bevformer_query_head': (QUICKSTART / 'bevformer_quickstart_cpu.py', 2200, 1.0, 0.1),
     'official_sparse_query_head': (QUICKSTART / 'official_quickstart_cpu.py', 1100, 1.0, 0.1),
 }
