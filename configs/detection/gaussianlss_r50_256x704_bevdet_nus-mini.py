@@ -2,11 +2,9 @@
 # evaluated on mini_val (NuScenesMetric takes the split from the info files' version). Infos:
 #   python tools/create_data.py nuscenes --root-path data/nuscenes --version v1.0-mini \
 #       --extra-tag nuscenes-mini
-_base_ = './gaussianlss_r50_256x704_bevdet_nus.py'
-# metainfo version: the dataset stops on infos made from another nuScenes version
-_mini = dict(version='v1.0-mini')
-train_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_train.pkl', metainfo=_mini))
-val_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_val.pkl', metainfo=_mini))
-test_dataloader = val_dataloader
-val_evaluator = dict(ann_file=_base_.data_root + 'nuscenes-mini_infos_val.pkl')
-test_evaluator = val_evaluator
+# The full config's bases, with the v1.0-mini dataset (nuscenes_det_mini.py) in place of
+# nuscenes_det.py.
+_base_ = [
+    '../_base_/datasets/nuscenes_det_mini.py', '../_base_/models/gaussianlss_bevdet_r50.py',
+    '../_base_/schedules/adamw_cosine_24e_det.py', '../_base_/det_runtime.py'
+]

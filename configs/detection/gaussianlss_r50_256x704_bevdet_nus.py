@@ -4,7 +4,5 @@
 # gaussianlss_r50_256x704_bevdet_nus-mini.py.
 _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevdet_r50.py',
-    '../_base_/schedules/adamw_cosine_24e_det.py', '../_base_/default_runtime.py'
+    '../_base_/schedules/adamw_cosine_24e_det.py', '../_base_/det_runtime.py'
 ]
-default_hooks = dict(checkpoint=dict(
-    save_best='NuScenes metric/pred_instances_3d_NuScenes/NDS', rule='greater'))

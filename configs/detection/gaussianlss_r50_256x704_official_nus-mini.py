@@ -4,7 +4,9 @@
 #   python tools/create_data.py nuscenes --root-path data/nuscenes --version v1.0-mini \
 #       --extra-tag nuscenes-mini
 _base_ = './gaussianlss_r50_256x704_official_nus.py'
-# metainfo version: the dataset stops on infos made from another nuScenes version
+# the lines of _base_/datasets/nuscenes_det_mini.py, which cannot be a second base here
+# (the full config already sets these keys, and mmengine refuses keys that two bases
+# both set); the metainfo version: the dataset stops on infos of another version
 _mini = dict(version='v1.0-mini')
 train_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_train.pkl', metainfo=_mini))
 val_dataloader = dict(dataset=dict(ann_file='nuscenes-mini_infos_val.pkl', metainfo=_mini))

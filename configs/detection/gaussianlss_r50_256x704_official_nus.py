@@ -22,7 +22,7 @@
 # What differs from their code: docs/reproduction.md (the detection rows).
 _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevdet_r50.py',
-    '../_base_/models/sparse_query_head.py', '../_base_/default_runtime.py'
+    '../_base_/models/sparse_query_head.py', '../_base_/det_runtime.py'
 ]
 # theirs: point_cloud_range (-50, -50, -5, 50, 50, 3); the BEV, the queries' range and the
 # ground-truth filter all cover +-50 m
@@ -117,7 +117,6 @@ val_cfg = dict(type='ValLoop')
 test_cfg = dict(type='TestLoop')
 auto_scale_lr = dict(enable=False, base_batch_size=8)
 
-# theirs: a checkpoint and an evaluation every epoch, the last one kept
-default_hooks = dict(checkpoint=dict(
-    interval=1, max_keep_ckpts=1,
-    save_best='NuScenes metric/pred_instances_3d_NuScenes/NDS', rule='greater'))
+# theirs: a checkpoint and an evaluation every epoch, the last one kept (and the best NDS:
+# det_runtime.py)
+default_hooks = dict(checkpoint=dict(interval=1, max_keep_ckpts=1))
