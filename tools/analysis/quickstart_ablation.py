@@ -29,8 +29,8 @@ range over its seeds and its IoU minus ``gaussianlss``'s on the same seeds; then
 against LSS and each method's gain from twice the epochs, seed by seed (``COMPARISONS``); then
 every run, then the runs of the grid not yet done). Runs already in that JSON are kept, so a
 grid can be filled over several sessions or machines; a run collected again replaces its
-record. Numbers from different CPUs are not comparable to the bit (README, "What a number
-depends on"): the table names each run's CPU.
+record. Numbers from different CPUs are not comparable to the bit (docs/benchmarks/quickstart.md,
+"What a number depends on"): the table names each run's CPU.
 """
 from __future__ import annotations
 
