@@ -78,5 +78,13 @@ param_scheduler = [
     dict(type='CosineAnnealingLR', T_max=max_epochs, eta_min=lr * 2e-2, by_epoch=True,
          begin=0, end=max_epochs, convert_to_iter_based=True),
 ]
+# the query-head quickstarts (bevformer_, official_quickstart_cpu.py) keep 2e-3, which their
+# learning tests are calibrated for: optim_wrapper lr and this schedule
+query_head_lr = 2e-3
+query_head_schedule = [
+    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=40),
+    dict(type='CosineAnnealingLR', T_max=max_epochs, eta_min=query_head_lr * 2e-2, by_epoch=True,
+         begin=0, end=max_epochs, convert_to_iter_based=True),
+]
 train_cfg = dict(max_epochs=max_epochs, val_interval=max_epochs)
 default_hooks = dict(checkpoint=dict(interval=max_epochs))

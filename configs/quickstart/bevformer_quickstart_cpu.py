@@ -18,12 +18,6 @@ model = dict(
     # submission without any box (nuscenes.eval.common.loaders: 'Invalid box type: None')
     test_cfg=dict(_delete_=True, max_num=300, score_threshold=0.0))
 
-# the learning rate of the BEVDet quickstart before it went to 5e-3 (calibrated for this head;
-# the BEVDet one is not)
-lr = 2e-3
-optim_wrapper = dict(optimizer=dict(lr=lr))
-param_scheduler = [
-    dict(type='LinearLR', start_factor=0.1, by_epoch=False, begin=0, end=40),
-    dict(type='CosineAnnealingLR', T_max=_base_.max_epochs, eta_min=lr * 2e-2, by_epoch=True,
-         begin=0, end=_base_.max_epochs, convert_to_iter_based=True),
-]
+# 2e-3, not the BEVDet quickstart's 5e-3 (its query_head_lr and query_head_schedule)
+optim_wrapper = dict(optimizer=dict(lr=_base_.query_head_lr))
+param_scheduler = _base_.query_head_schedule
