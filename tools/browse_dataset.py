@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
     import cv2
     from mmdet3d.registry import DATASETS
 
-    from projects.GaussianLSS.gaussianlss.visualization import data_sample_figure
+    from projects.GaussianLSS.gaussianlss_tools.figures import data_sample_figure
 
     args = parse_args(argv)
     cfg = tool_utils.load_config(args.config, args.cfg_options, args.data_root)

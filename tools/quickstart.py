@@ -130,8 +130,8 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
 
 def depth_summary(runner) -> dict:
     """The depth distributions against the test split's LiDAR (AbsRel, coverage at k = 1,
-    AUSE, ...: ``evaluation/depth_uncertainty.py``'s ``summary``)."""
-    from projects.GaussianLSS.gaussianlss.evaluation import depth_uncertainty as du
+    AUSE, ...: ``gaussianlss_tools/depth_uncertainty.py``'s ``summary``)."""
+    from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 
     return du.summary(du.evaluate_pairs(du.collect_lidar_pairs(runner.model,
                                                                runner.test_dataloader)))
@@ -143,7 +143,7 @@ def save_picture(runner, path: Path, calibration: dict | None = None) -> None:
     the split's depth calibration curve when given."""
     import cv2
 
-    from projects.GaussianLSS.gaussianlss.visualization import (predict_for_visualization,
+    from projects.GaussianLSS.gaussianlss_tools.figures import (predict_for_visualization,
                                                                 prediction_figure)
 
     data = next(iter(runner.test_dataloader))

@@ -54,7 +54,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> list[Path]:
     import cv2
 
-    from projects.GaussianLSS.gaussianlss.visualization import (predict_for_visualization,
+    from projects.GaussianLSS.gaussianlss_tools.figures import (predict_for_visualization,
                                                                 prediction_figure)
 
     args = parse_args(argv)

@@ -1,4 +1,4 @@
-"""The metric functions of evaluation/depth_uncertainty.py on hand-computed cases (no model,
+"""The metric functions of gaussianlss_tools/depth_uncertainty.py on hand-computed cases (no model,
 no data): moments, both NLLs, coverage, sparsification/AUSE, the per-pixel LiDAR median and
 the distance bins."""
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from projects.GaussianLSS.gaussianlss.evaluation import depth_uncertainty as du
+from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 
 RANGE = (1.0, 9.0)  # 4 bins of 2 m, centres 2, 4, 6, 8
 CENTRES = np.array([2.0, 4.0, 6.0, 8.0])

@@ -90,3 +90,23 @@ def test_plugin_imports_without_compiled_ops(repo_root, tmp_path):
                             cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert 'imported' in result.stdout
+
+
+def test_the_plugin_never_imports_the_tools_package(repo_root, tmp_path):
+    """What a config imports (the plugin) holds only what a config builds: the analysis code
+    the tools import (projects.GaussianLSS.gaussianlss_tools) stays out of it."""
+    plugin = repo_root / 'projects' / 'GaussianLSS' / 'gaussianlss'
+    naming = [str(p.relative_to(repo_root)) for p in plugin.rglob('*.py')
+              if 'gaussianlss_tools import' in p.read_text()
+              or 'import projects.GaussianLSS.gaussianlss_tools' in p.read_text()]
+    assert not naming, naming
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(repo_root)!r})
+        import projects.GaussianLSS.gaussianlss  # noqa: F401
+        print(sorted(m for m in sys.modules if m.startswith('projects.GaussianLSS.gaussianlss_')))
+    """)
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[-1] == '[]', result.stdout

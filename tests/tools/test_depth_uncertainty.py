@@ -18,7 +18,7 @@ import pytest
 import torch
 from tool_test_helpers import write_tiny_config
 
-from projects.GaussianLSS.gaussianlss.evaluation import depth_uncertainty as du
+from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs, ViewTransformAux
 from tools.analysis import depth_uncertainty as du_cli
 from tools.analysis import tool_utils

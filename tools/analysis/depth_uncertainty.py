@@ -14,7 +14,7 @@ NLL under the categorical distribution and under N(mean, var), the coverage of m
 for k = 0.5, 1, 2, 3 (a Gaussian: 38.3, 68.3, 95.4, 99.7 %) and the sparsification curve and
 AUSE, over all pixels and per camera-depth bin. ``--opacity-weighted`` (GaussianLSS) weights
 each pixel by its opacity. The definitions are in
-``projects/GaussianLSS/gaussianlss/evaluation/depth_uncertainty.py``.
+``projects/GaussianLSS/gaussianlss_tools/depth_uncertainty.py``.
 
 Writes into ``--out-dir``: ``depth_uncertainty.md`` (the printed table),
 ``depth_uncertainty.json``, ``depth_calibration.png``, ``depth_error_vs_sigma.png``,
@@ -106,7 +106,7 @@ def result_header(result: dict, config: str, checkpoint: str) -> str:
 
 def save_plots(result: dict, out_dir: Path) -> list[Path]:
     """Calibration curve, RMS error against RMS sigma, sparsification (all pixels)."""
-    from projects.GaussianLSS.gaussianlss.visualization.plots import line_plot
+    from projects.GaussianLSS.gaussianlss_tools.plots import line_plot
 
     metrics = {k: m for k, m in result['metrics'].items() if m['n_pixels']}
     cal = {label: (m['calibration_curve']['expected'], m['calibration_curve']['observed'])
@@ -136,7 +136,7 @@ def save_plots(result: dict, out_dir: Path) -> list[Path]:
 def main(argv: list[str] | None = None) -> dict:
     import torch
 
-    from projects.GaussianLSS.gaussianlss.evaluation import depth_uncertainty as du
+    from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 
     args = parse_args(argv)
     t0 = time.perf_counter()

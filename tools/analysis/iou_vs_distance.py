@@ -86,7 +86,7 @@ def evaluate(config: str, checkpoint: str, distances: list[float], out_json: Pat
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from projects.GaussianLSS.gaussianlss.visualization.plots import line_plot
+    from projects.GaussianLSS.gaussianlss_tools.plots import line_plot
 
     args = parse_args(argv)
     out_dir = Path(args.out_dir)

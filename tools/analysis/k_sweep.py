@@ -152,7 +152,7 @@ def collect(work_dir: Path) -> dict:
 
 def report(results: list[dict], metrics: list[str] | None, out_dir: Path) -> dict:
     """Table (printed, Markdown file), JSON and PNG of the collected runs (sorted by k)."""
-    from projects.GaussianLSS.gaussianlss.visualization.plots import line_plot
+    from projects.GaussianLSS.gaussianlss_tools.plots import line_plot
 
     results = sorted(results, key=lambda r: r['k'])
     if metrics is None:

@@ -51,7 +51,7 @@ def read_records(path: str | Path) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    from projects.GaussianLSS.gaussianlss.visualization.plots import line_plot
+    from projects.GaussianLSS.gaussianlss_tools.plots import line_plot
 
     p = argparse.ArgumentParser(description='plot the retained-Gaussian fraction per epoch')
     p.add_argument('inputs', nargs='+', help='work dirs or retained_gaussians.jsonl files')

@@ -11,10 +11,11 @@ from .retained_gaussians_hook import (GaussianLSSRetainedGaussiansHook,  # noqa:
 from .show_results_hook import GaussianLSSShowResultsHook  # noqa: F401
 from .skipped_samples_hook import GaussianLSSSkippedSamplesHook  # noqa: F401
 from .total_batch_hook import GaussianLSSTotalBatchHook  # noqa: F401
+from .unwrap import unwrap_model  # noqa: F401
 
 __all__ = ['GaussianLSSCheckpointMatchHook', 'GaussianLSSEpochBasedTrainLoop',
            'GaussianLSSIterCheckpointHook', 'GaussianLSSIterSeedHook',
            'GaussianLSSNonFiniteLossHook', 'GaussianLSSPretrainedInit',
            'GaussianLSSResultsDirHook', 'GaussianLSSRetainedGaussiansHook',
            'GaussianLSSShowResultsHook', 'GaussianLSSSkippedSamplesHook',
-           'GaussianLSSTotalBatchHook', 'find_view_transform']
+           'GaussianLSSTotalBatchHook', 'find_view_transform', 'unwrap_model']

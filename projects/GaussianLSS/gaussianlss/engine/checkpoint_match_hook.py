@@ -13,9 +13,10 @@ from __future__ import annotations
 import re
 
 from mmengine.hooks import Hook
-from mmengine.model import is_model_wrapper
 
 from mmdet3d.registry import HOOKS
+
+from .unwrap import unwrap_model
 
 __all__ = ['GaussianLSSCheckpointMatchHook', 'checkpoint_mismatch']
 
@@ -40,7 +41,7 @@ class GaussianLSSCheckpointMatchHook(Hook):
     priority = 'VERY_HIGH'
 
     def after_load_checkpoint(self, runner, checkpoint: dict) -> None:
-        model = runner.model.module if is_model_wrapper(runner.model) else runner.model
+        model = unwrap_model(runner.model)
         state = checkpoint.get('state_dict', checkpoint)
         diff = checkpoint_mismatch(state, model.state_dict())
         if not any(diff.values()):

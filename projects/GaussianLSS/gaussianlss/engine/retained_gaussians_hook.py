@@ -24,16 +24,15 @@ import torch
 from mmdet3d.registry import HOOKS
 from mmengine.dist import all_reduce, is_main_process
 from mmengine.hooks import Hook
-from mmengine.model import is_model_wrapper
+
+from .unwrap import unwrap_model
 
 __all__ = ['GaussianLSSRetainedGaussiansHook', 'find_view_transform']
 
 
 def find_view_transform(model: Any, attr: str = 'view_transform') -> Any:
     """The view transformer of a (possibly DDP-wrapped) model, or None."""
-    if is_model_wrapper(model):
-        model = model.module
-    return getattr(model, attr, None)
+    return getattr(unwrap_model(model), attr, None)
 
 
 @HOOKS.register_module()

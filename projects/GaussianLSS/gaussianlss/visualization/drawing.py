@@ -322,7 +322,7 @@ def vstack_panels(panels: Sequence[np.ndarray], gap: int = 4) -> np.ndarray:
 def calibration_panel(expected: Sequence[float], observed: Sequence[float],
                       size: int = 200) -> np.ndarray:
     """A calibration curve as a small square plot: observed against expected coverage, both
-    in [0, 1] (``evaluation/depth_uncertainty.py``'s ``calibration_curve``).
+    in [0, 1] (``gaussianlss_tools/depth_uncertainty.py``'s ``calibration_curve``).
 
     Grey diagonal: a calibrated Gaussian; the orange curve below it means over-confident
     (too few LiDAR depths inside mean +- k sigma), above it under-confident. Grid lines at

@@ -154,7 +154,7 @@ def lidar_feature_depths(points: np.ndarray, lidar2img: np.ndarray, img_aug_matr
             ``(fH s_y, fW s_x)``); points outside it are dropped.
         min_depth: smallest camera depth kept, metres (in front of the camera).
     """
-    from ..datasets.geometry import project_points
+    from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points
 
     l2i = np.asarray(lidar2img, np.float64)
     aug = np.asarray(img_aug_matrix, np.float64)
@@ -408,7 +408,7 @@ class PixelPairs:
 
 
 def _view_transform(model: Any) -> Any:
-    from ..visualization.figures import unwrap_model
+    from projects.GaussianLSS.gaussianlss.engine import unwrap_model
 
     model = unwrap_model(model)
     vt = getattr(model, 'view_transform', None)
@@ -429,8 +429,9 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
     """
     import torch
 
-    from ..structures import CameraInputs
-    from ..view_transforms.camera_geometry import resolve_feature_stride
+    from projects.GaussianLSS.gaussianlss.structures import CameraInputs
+    from projects.GaussianLSS.gaussianlss.view_transforms.camera_geometry import \
+        resolve_feature_stride
 
     model, vt = _view_transform(model)
     dataset = data_loader.dataset
