@@ -3,12 +3,12 @@
 
 The op's sources live in ``ops/``; an install maps them onto the top-level package
 ``gaussianlss_ops`` (``package_dir`` in setup.py), so the distribution claims no generic name
-such as ``ops``. A process that runs from a checkout (pytest's ``pythonpath = .``, the tools'
-``sys.path`` guard, ``PYTHONPATH=.``) has the checkout's root first on ``sys.path`` and gets
-this module instead of whatever is installed, which may point at another checkout (a second
-clone or ``git worktree``): exactly as when the folder itself was the import name. The module
-replaces itself with the real package (``__path__`` = ``ops/``), so ``gaussianlss_ops`` and
-its submodules are the same objects as in an install.
+such as ``ops``. A process that runs from a checkout (pytest's ``pythonpath = .``,
+``PYTHONPATH=.`` as the tools' shell entry points set it) has the checkout's root first on
+``sys.path`` and gets this module instead of whatever is installed, which may point at
+another checkout (a second clone or ``git worktree``): exactly as when the folder itself was
+the import name. The module replaces itself with the real package (``__path__`` = ``ops/``),
+so ``gaussianlss_ops`` and its submodules are the same objects as in an install.
 """
 import importlib.util
 import os.path as osp

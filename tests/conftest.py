@@ -13,11 +13,17 @@
 - ``real_sample`` / ``real_info``: that keyframe's mmdet3d v2 info file (folder and content /
   its one ``data_list`` entry).
 
+- The processes the tests start (the tools run as files, torchrun's ranks, the documented
+  commands) import this checkout: pytest puts its root on ``sys.path`` (``pythonpath = .``)
+  and it is exported on ``PYTHONPATH`` for them (as ``tools/run_tests.sh`` does), in place of
+  whatever checkout an editable install points at.
+
 Fixtures that belong to one folder stay in its conftest: ``tests/tools/conftest.py`` (tiny
 configs and a random checkpoint for the tools), ``tests/view_transforms/conftest.py`` (a
 fixed seed per test).
 """
 import importlib.util
+import os
 import pickle
 from pathlib import Path
 
@@ -27,6 +33,12 @@ import torch
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NUSCENES_SAMPLE_DIR = REPO_ROOT.parent / 'shared' / 'data' / 'nuscenes_sample'
 SAMPLE_PKL = 'n015-2018-07-24-11-22-45+0800.pkl'
+
+
+def pytest_configure(config):
+    paths = [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]
+    if not paths or Path(paths[0]).resolve() != REPO_ROOT:
+        os.environ['PYTHONPATH'] = os.pathsep.join([str(REPO_ROOT), *paths])
 
 
 def pytest_collection_modifyitems(config, items):

@@ -1,18 +1,22 @@
-"""The repository's command-line tools, importable as a package (``from tools import
-create_data``, ``from tools.analysis import tool_utils``) with the repository root on
-``sys.path`` (pytest adds it: ``pythonpath = .`` in setup.cfg; README's test command also sets
-``PYTHONPATH``).
+"""The repository's command-line tools: scripts, laid out as mmdet3d's ``tools/``.
 
-Every script also runs as a file from any working directory (``python tools/train.py``,
-``python /abs/path/tools/analysis/k_sweep.py``). Python then puts the script's own folder on
-``sys.path``, not the repository root, so each entry point starts with the same guard::
+Every tool runs as a file from any working directory (``python tools/train.py``,
+``python /abs/path/tools/analysis/k_sweep.py``) and changes nothing on ``sys.path``. It imports
+installed packages only: the plugin (``projects.GaussianLSS.gaussianlss``), the code the tools
+share (``projects.GaussianLSS.gaussianlss_tools``: ``tool_utils``, the depth-uncertainty
+analysis, the pictures and plots), the synthetic-data generator
+(``projects.GaussianLSS.nuscenes_synthetic``) and the op (``gaussianlss_ops``), which
+``pip install -e .`` installs (``tools/bootstrap.sh`` does it; ``pip install .`` installs the
+same packages). A tool that runs another one (``k_sweep.py`` trains with ``train.py``) loads
+it from its file with ``tool_utils.load_tool``; no tool imports ``tools``.
 
-    if not __package__:  # run as a file: import projects/ops/tools from this checkout
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # [2] in a subfolder
+Which checkout's code runs: the installed one. An editable install points at the checkout it
+was made from; to run another checkout (a second clone, a ``git worktree``), put its root
+first on the import path, ``PYTHONPATH=$PWD``. The shell entry points do that for their own
+checkout (``quickstart.sh``, ``run_tests.sh``, ``dist_*.sh``, ``slurm_*.sh``), as does pytest
+(``pythonpath = .`` in setup.cfg); the root's ``gaussianlss_ops.py`` then loads that
+checkout's ``ops/`` under the op's name.
 
-It does nothing when the module is imported as ``tools.<name>`` (or run with ``python -m``).
-The editable install (``pip install -e .``) does not replace it: it installs ``projects`` and
-``gaussianlss_ops`` only, and they point at the checkout that was installed, which need not be
-the one a script runs from (a second clone or ``git worktree``). With the root on ``sys.path``,
-the root's ``gaussianlss_ops.py`` loads this checkout's ``ops/`` folder under that name.
+This file makes ``tools`` a package for the tests (``from tools import train``, with the root
+on ``sys.path``).
 """

@@ -40,10 +40,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tools.analysis import tool_utils  # noqa: E402
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
 # one row per group: the first attribute of the group that the model has (and is not None);
 # segmentors have bev_decoder + bev_head, the detectors bev_backbone + bev_neck + bbox_head

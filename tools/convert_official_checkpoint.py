@@ -78,8 +78,6 @@ from typing import Sequence
 
 import torch
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_vehicle_official.py'

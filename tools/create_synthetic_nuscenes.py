@@ -17,12 +17,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from projects.GaussianLSS.nuscenes_synthetic import generate_synthetic_nuscenes  # noqa: E402
+from projects.GaussianLSS.nuscenes_synthetic import generate_synthetic_nuscenes
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -30,14 +30,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
-from tools.quickstart import REPO_ROOT, load_cfg, prepare_data  # noqa: E402
+REPO_ROOT = Path(__file__).resolve().parents[1]
+_quickstart = tool_utils.load_tool(REPO_ROOT / 'tools' / 'quickstart.py')
+load_cfg, prepare_data = _quickstart.load_cfg, _quickstart.prepare_data
 
 DETECTORS = {
     'bevdet': REPO_ROOT / 'configs/quickstart/bevdet_quickstart_cpu.py',

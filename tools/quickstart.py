@@ -28,12 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,7 +84,8 @@ def prepare_data(root: Path, preset: str, image_size, seed: int) -> dict:
     if not all(p.is_file() for p in infos):
         log('writing the info files (tools/create_data.py) ...')
         t = time.perf_counter()
-        from tools import create_data
+        from projects.GaussianLSS.gaussianlss_tools.tool_utils import load_tool
+        create_data = load_tool(REPO_ROOT / 'tools' / 'create_data.py')
         create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
                           '--max-sweeps', '0'])
         times['convert_s'] = time.perf_counter() - t
@@ -108,7 +106,7 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     interval with it."""
     from mmengine.config import Config
 
-    from tools.analysis import tool_utils
+    from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
     cfg = Config.fromfile(str(config))
     # datasets, the evaluators' devkit tables and the map stages move to ``root``; the

@@ -25,10 +25,7 @@ import os.path as osp
 import sys
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tools.analysis import tool_utils  # noqa: E402  (the code train.py and test.py share)
+from projects.GaussianLSS.gaussianlss_tools import tool_utils  # the code train.py and test.py share
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

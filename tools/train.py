@@ -11,9 +11,10 @@ baseline with ``configs/quickstart/lss_quickstart_cpu.py`` (the ``lss_*`` config
 the view transformer). Multi-GPU:
 ``bash tools/dist_train.sh CONFIG GPUS`` (torchrun; on a machine without CUDA the ranks run
 on CPU with gloo). It runs from any working directory: the configs'
-``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``gaussianlss_ops`` import from this
-checkout (see tools/__init__.py). ``--amp`` needs a CUDA device (mmengine's
-``AmpOptimWrapper``); without one train.py stops before building the Runner.
+``custom_imports`` (``projects.GaussianLSS.gaussianlss``) and ``gaussianlss_ops`` import from
+the installed checkout, or the one on ``PYTHONPATH`` (see tools/__init__.py). ``--amp`` needs
+a CUDA device (mmengine's ``AmpOptimWrapper``); without one train.py stops before building
+the Runner.
 """
 from __future__ import annotations
 
@@ -21,12 +22,8 @@ import argparse
 import logging
 import os
 import sys
-from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tools.analysis import tool_utils  # noqa: E402  (the code train.py and test.py share)
+from projects.GaussianLSS.gaussianlss_tools import tool_utils  # the code train.py and test.py share
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

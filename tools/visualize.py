@@ -17,13 +17,9 @@ outline in red and the ground truth itself, the depth uncertainty (the standard 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tools.analysis import tool_utils  # noqa: E402
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -35,7 +35,7 @@ def _model_and_batch(config: str, root: Path):
     from mmengine.config import Config
     from mmengine.dataset import pseudo_collate
 
-    from tools.analysis.tool_utils import set_data_root
+    from projects.GaussianLSS.gaussianlss_tools.tool_utils import set_data_root
 
     cfg = Config.fromfile(str(QUICKSTART / config))
     set_data_root(cfg, str(root))

@@ -30,7 +30,7 @@ def random_checkpoint(tiny_cfg, tmp_path_factory) -> Path:
     """A checkpoint of the randomly initialised tiny GaussianLSS model."""
     import torch
 
-    from tools.analysis import tool_utils
+    from projects.GaussianLSS.gaussianlss_tools import tool_utils
     torch.manual_seed(0)
     model = tool_utils.build_model(tool_utils.load_config(tiny_cfg))
     path = tmp_path_factory.mktemp('ckpt') / 'random.pth'

@@ -16,7 +16,7 @@ NO_WORKERS = [f'{s}_dataloader.{k}' for s in ('train', 'val', 'test')
 
 
 def _tool_utils():
-    from tools.analysis import tool_utils
+    from projects.GaussianLSS.gaussianlss_tools import tool_utils
     return tool_utils
 
 

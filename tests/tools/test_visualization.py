@@ -117,7 +117,7 @@ def test_browse_dataset_draws_targets_and_boxes(tiny_cfg, tmp_path):
 def test_quickstart_picture_uses_the_shared_drawing(tiny_cfg, random_checkpoint, tmp_path):
     from types import SimpleNamespace
 
-    from tools.analysis import tool_utils
+    from projects.GaussianLSS.gaussianlss_tools import tool_utils
     cfg = tool_utils.load_config(tiny_cfg)
     model = tool_utils.build_model(cfg, str(random_checkpoint))
     runner = SimpleNamespace(model=model, test_dataloader=tool_utils.build_loader(cfg, 'test'))

@@ -52,10 +52,9 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-if not __package__:  # run as a file: import projects/ops/tools from this checkout
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
 import numpy as np
+
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
 LOADERS = ('LoadGaussianLSSMultiViewImages', 'LoadGaussianLSSAnnotations3D')
 # categories whose rendered top (above 0.85 h) spans x in [-l/2, hi l] of the box frame, hi < 0.5
@@ -323,7 +322,6 @@ def build_dataset(config: str | None, data_root: str):
     """The train dataset of ``config`` (or of the BEVDet quickstart config) at ``data_root``."""
     from mmdet3d.registry import DATASETS
 
-    from tools.analysis import tool_utils
     path = config or str(Path(__file__).resolve().parents[2]
                          / 'configs/quickstart/bevdet_quickstart_cpu.py')
     cfg = tool_utils.load_config(path, data_root=data_root)

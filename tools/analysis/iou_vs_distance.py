@@ -18,15 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 import time
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
-from tools.analysis import tool_utils  # noqa: E402
-
+REPO_ROOT = Path(__file__).resolve().parents[2]
 KEY = re.compile(r'^(?P<cls>[^/]+)/(?P<metric>iou_max|iou@[0-9.]+)_beyond(?P<d>[0-9.eE+-]+)m$')
 
 
@@ -70,7 +67,7 @@ def distance_curves(metrics: dict, metric: str = 'iou_max') -> dict[str, tuple[l
 def evaluate(config: str, checkpoint: str, distances: list[float], out_json: Path,
              data_root: str | None, options: dict) -> dict:
     """``tools/test.py`` with the distances set; returns its metrics."""
-    from tools import test
+    test = tool_utils.load_tool(REPO_ROOT / 'tools' / 'test.py')
     opts = dict(options)
     opts['test_evaluator.distances'] = list(distances)
     # one mmengine Visualizer per name and process: a fresh name keeps this run's logs here

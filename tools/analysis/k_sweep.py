@@ -23,18 +23,14 @@ table.
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
-from tools.analysis import tool_utils  # noqa: E402
-
+REPO_ROOT = Path(__file__).resolve().parents[2]
 RESULT = 'k_sweep_result.json'
 
 
@@ -69,8 +65,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def _load_tool(name: str):
-    """tools/<name>.py as a module (``tools.test``: a bare ``test`` is the stdlib's)."""
-    return importlib.import_module(f'tools.{name}')
+    """tools/<name>.py as a module (:func:`tool_utils.load_tool`)."""
+    return tool_utils.load_tool(REPO_ROOT / 'tools' / f'{name}.py')
 
 
 def config_k(config: str | Path, options: dict | None = None) -> float:

@@ -27,10 +27,7 @@ import math
 import sys
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from tools.analysis import tool_utils  # noqa: E402
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
 SCALARS = Path('vis_data') / 'scalars.json'
 # bookkeeping fields of every record, not scalars to plot

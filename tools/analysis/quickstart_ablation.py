@@ -47,12 +47,11 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-
-from tools.analysis import plot_log, tool_utils  # noqa: E402
+from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+QUICKSTART = REPO_ROOT / 'tools' / 'quickstart.py'
+plot_log = tool_utils.load_tool(Path(__file__).with_name('plot_log.py'))
 RESULTS_JSON = 'quickstart_ablation.json'
 RESULTS_MD = 'quickstart_ablation.md'
 RUN_INFO = 'ablation_run.json'
@@ -154,7 +153,7 @@ def quickstart_args(setting: str, seed: int, args: argparse.Namespace) -> list[s
 def _config_epochs(view_transform: str) -> int:
     from mmengine.config import Config
 
-    from tools.quickstart import CONFIGS
+    CONFIGS = tool_utils.load_tool(QUICKSTART).CONFIGS
     return int(Config.fromfile(str(CONFIGS[view_transform])).train_cfg.max_epochs)
 
 
@@ -190,7 +189,7 @@ def git_commit() -> str | None:
 def prepare_worlds(seeds: list[int], args: argparse.Namespace) -> None:
     """Generate and convert every seed's world first, one at a time: runs of the same seed
     share it and must not write it concurrently."""
-    from tools.quickstart import prepare_data
+    prepare_data = tool_utils.load_tool(QUICKSTART).prepare_data
     for seed in seeds:
         prepare_data(data_root(args.data_prefix, seed).resolve(), args.preset, None, seed)
 

@@ -34,13 +34,9 @@ from pathlib import Path
 
 import torch
 
-if not __package__:  # run as a file: import from this checkout (see tools/__init__.py)
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_reference
 
 REPO = Path(__file__).resolve().parents[2]
-
-from gaussianlss_ops import rasterize_bev_gaussians, rasterize_bev_gaussians_reference  # noqa: E402
-
 SAMPLE_DIR = REPO.parent / 'shared' / 'data' / 'nuscenes_sample'
 CAMERAS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
            'CAM_BACK_RIGHT')

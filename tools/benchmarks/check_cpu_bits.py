@@ -28,9 +28,10 @@ ISAS = ('avx512', 'avx2', 'base')
 
 _WORKER = r'''
 import sys, torch
-sys.path[:0] = [sys.argv[2], sys.argv[2] + '/tools/benchmarks']
-import benchmark_rasterize as br
 import importlib, os
+# The worker runs in the checkout sys.argv[2] (its working directory, which `python -c` puts
+# first on sys.path): what it imports is that checkout's, the benchmark's inputs included.
+br = importlib.import_module('tools.benchmarks.benchmark_rasterize')
 # The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
 # before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
 # another checkout's).
@@ -87,7 +88,7 @@ def collect(root: Path) -> dict:
             path = os.path.join(tmp, f'{isa}.pt')
             env = dict(os.environ, GAUSSIAN_LSS_CPU_ISA=isa, OMP_NUM_THREADS='2')
             proc = subprocess.run([sys.executable, '-c', _WORKER, path, str(root)], env=env,
-                                  capture_output=True, text=True)
+                                  capture_output=True, text=True, cwd=str(root))
             if proc.returncode != 0:
                 raise SystemExit(f'{isa}: the worker failed:\n{proc.stderr[-3000:]}')
             import torch

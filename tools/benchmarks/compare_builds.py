@@ -28,9 +28,10 @@ from pathlib import Path
 _WORKER = r'''
 import json, sys, time, torch
 root, mode, arg = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
-sys.path[:0] = [root, root + '/tools/benchmarks']
-import benchmark_rasterize as br
 import importlib, os
+# The worker runs in ROOT (its working directory, which `python -c` puts first on sys.path):
+# what it imports is that checkout's, the benchmark's inputs included.
+br = importlib.import_module('tools.benchmarks.benchmark_rasterize')
 # The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
 # before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
 # another checkout's).
@@ -105,7 +106,7 @@ else:
 def _worker(root: str, mode: str, arg: dict) -> str:
     env = dict(os.environ, OMP_NUM_THREADS='1')
     proc = subprocess.run([sys.executable, '-c', _WORKER, root, mode, json.dumps(arg)],
-                          capture_output=True, text=True, env=env)
+                          capture_output=True, text=True, env=env, cwd=root)
     if proc.returncode != 0:
         raise SystemExit(f'build {root}: the worker failed:\n{proc.stderr[-3000:]}')
     return proc.stdout

@@ -1,15 +1,49 @@
-"""Shared plumbing of the analysis, benchmark and visualisation tools (not a CLI).
+"""Shared plumbing of the command-line tools (not a CLI).
 
 Loading a config with overrides, building a model (random init or a checkpoint) and a
-dataloader without a Runner, Markdown tables and JSON output. The tools import it as
-``from tools.analysis import tool_utils``.
+dataloader without a Runner, the config of ``tools/train.py`` and ``tools/test.py``, Markdown
+tables and JSON output, and :func:`load_tool`, how one tool runs another. The tools import it
+as ``from projects.GaussianLSS.gaussianlss_tools import tool_utils``.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import os.path as osp
+import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Sequence
+
+
+def load_tool(path: str | Path) -> ModuleType:
+    """The tool script at ``path`` as a module: how a tool calls another tool's ``main`` or
+    reads its constants, e.g. ``load_tool(REPO_ROOT / 'tools' / 'train.py').main([...])``.
+
+    The tools are the scripts of a checkout, not an installed package: a tool run as a file
+    (``python tools/analysis_tools/k_sweep.py``) has its own folder on ``sys.path``, not the
+    checkout's root, so ``import tools.train`` would fail there. It loads its neighbour from
+    the file instead, with no change to ``sys.path``. A module already imported from that
+    file (``tools.train`` in the tests) is that module; otherwise the file is loaded once and
+    kept in ``sys.modules``.
+    """
+    path = osp.realpath(str(path))
+    if not osp.isfile(path):
+        raise FileNotFoundError(f'tool not found: {path}')
+    for module in list(sys.modules.values()):
+        file = getattr(module, '__file__', None)
+        if file and osp.basename(file) == osp.basename(path) and osp.realpath(file) == path:
+            return module
+    name = '_gaussianlss_tool_' + ''.join(c if c.isalnum() else '_' for c in path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
 
 
 def load_config(path: str | Path, cfg_options: dict | None = None, data_root: str | None = None):
