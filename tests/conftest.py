@@ -96,7 +96,7 @@ def tiny_nuscenes_root(tmp_path_factory) -> Path:
 
     root = Path(generate_synthetic_nuscenes(tmp_path_factory.mktemp('syn') / 'nus',
                                             preset='tiny', seed=0))
-    from tools import create_data
+    from tools.dataset_converters import create_data
     create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
                       '--max-sweeps', '0'])
     return root

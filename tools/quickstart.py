@@ -10,7 +10,7 @@ Steps, each printed as it runs:
 
 1. generate the synthetic dataset (``default`` preset: 10 v1.0-mini scenes x 20 keyframes)
    into ``--data-root`` unless ``v1.0-mini/`` is already there;
-2. write the info files with ``tools/create_data.py`` unless they exist;
+2. write the info files with ``tools/dataset_converters/create_data.py`` unless they exist;
 3. train ``configs/quickstart/gaussianlss_quickstart_cpu.py`` (or the LSS baseline) on the
    mini_train scenes;
 4. evaluate on the held-out mini_val scenes (``BEVIoUMetric``);
@@ -82,10 +82,10 @@ def prepare_data(root: Path, preset: str, image_size, seed: int) -> dict:
         log(f'synthetic dataset found in {root}')
     infos = [root / f'nuscenes_infos_{s}.pkl' for s in ('train', 'val')]
     if not all(p.is_file() for p in infos):
-        log('writing the info files (tools/create_data.py) ...')
+        log('writing the info files (tools/dataset_converters/create_data.py) ...')
         t = time.perf_counter()
         from projects.GaussianLSS.gaussianlss_tools.tool_utils import load_tool
-        create_data = load_tool(REPO_ROOT / 'tools' / 'create_data.py')
+        create_data = load_tool(REPO_ROOT / 'tools' / 'dataset_converters' / 'create_data.py')
         create_data.main(['nuscenes', '--root-path', str(root), '--version', 'v1.0-mini',
                           '--max-sweeps', '0'])
         times['convert_s'] = time.perf_counter() - t

@@ -1,7 +1,7 @@
 # gaussianlss_r50_256x704_bevformer_nus.py on nuScenes v1.0-mini: trained on mini_train,
 # evaluated on mini_val (NuScenesMetric takes the split from the info files' version). Infos:
-#   python tools/create_data.py nuscenes --root-path data/nuscenes --version v1.0-mini \
-#       --extra-tag nuscenes-mini
+#   python tools/dataset_converters/create_data.py nuscenes --root-path data/nuscenes \
+#       --version v1.0-mini --extra-tag nuscenes-mini
 # The full config's bases, with the v1.0-mini dataset (nuscenes_det_mini.py) in place of
 # nuscenes_det.py.
 _base_ = [

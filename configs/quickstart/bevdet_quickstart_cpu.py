@@ -1,9 +1,10 @@
 # CPU-sized BEVDet-style GaussianLSS detector on the synthetic nuScenes
-# (tools/create_synthetic_nuscenes.py + tools/create_data.py, v1.0-mini format: trained on
-# mini_train, evaluated on mini_val with mmdet3d's NuScenesMetric). Small everything: a
-# RegNetX-200MF backbone (timm 'regnetx_002', random init), 96x256 images, 32 channels, BEV
-# +-51.2 m at 1.6 m (64 x 64, the devkit's 50 m evaluation range), a two-stage SECOND encoder
-# and a thin CenterHead, trained with LiDAR depth supervision. The LSS baseline at this size:
+# (tools/dataset_converters/create_synthetic_nuscenes.py + tools/dataset_converters/create_data.py,
+# v1.0-mini format: trained on mini_train, evaluated on mini_val with mmdet3d's NuScenesMetric).
+# Small everything: a RegNetX-200MF backbone (timm 'regnetx_002', random init), 96x256 images,
+# 32 channels, BEV +-51.2 m at 1.6 m (64 x 64, the devkit's 50 m evaluation range), a two-stage
+# SECOND encoder and a thin CenterHead, trained with LiDAR depth supervision. The LSS baseline
+# at this size:
 # --cfg-options model.view_transform.type=LSSBaselineTransform
 _base_ = [
     '../_base_/datasets/nuscenes_det.py', '../_base_/models/gaussianlss_bevdet_r50.py',

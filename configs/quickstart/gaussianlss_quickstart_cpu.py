@@ -1,8 +1,8 @@
-# CPU-sized GaussianLSS on the synthetic nuScenes (tools/create_synthetic_nuscenes.py): what
-# `tools/quickstart.py` trains. Small everything: a RegNetX-200MF backbone (timm
-# 'regnetx_002', random init), 96x256 images, 32 feature channels, BEV +-24 m at 0.5 m
-# (96 x 96), one bottleneck per U-Net level, 16-channel head towers. Vehicle segmentation,
-# centerness and offset.
+# CPU-sized GaussianLSS on the synthetic nuScenes
+# (tools/dataset_converters/create_synthetic_nuscenes.py): what `tools/quickstart.py` trains.
+# Small everything: a RegNetX-200MF backbone (timm 'regnetx_002', random init), 96x256 images,
+# 32 feature channels, BEV +-24 m at 0.5 m (96 x 96), one bottleneck per U-Net level,
+# 16-channel head towers. Vehicle segmentation, centerness and offset.
 _base_ = [
     '../_base_/datasets/nuscenes_bev_vehicle.py', '../_base_/models/gaussianlss_effb4.py',
     '../_base_/schedules/adamw_cosine_50e.py', '../_base_/cpu_runtime.py'

@@ -1,8 +1,10 @@
 # The quickstart model on the tiny synthetic set: a one-minute smoke run of the whole chain
 # (data, training, validation, the tools) and the config of docs/tools.md's examples. Make the
 # data first:
-#   python tools/create_synthetic_nuscenes.py --out-dir data/nuscenes_synthetic_tiny --preset tiny
-#   python tools/create_data.py nuscenes --root-path data/nuscenes_synthetic_tiny --version v1.0-mini
+#   python tools/dataset_converters/create_synthetic_nuscenes.py \
+#       --out-dir data/nuscenes_synthetic_tiny --preset tiny
+#   python tools/dataset_converters/create_data.py nuscenes \
+#       --root-path data/nuscenes_synthetic_tiny --version v1.0-mini
 # 3 training and 3 validation keyframes, batch 1, no worker processes, 12 epochs (36 steps), and
 # the retained-Gaussians hook. Nothing learnt here means anything: it shows that things run.
 _base_ = ['./gaussianlss_quickstart_cpu.py']

@@ -1,4 +1,5 @@
-"""tools/create_data.py: errors on bad input, and the synthetic tiny dataset end to end."""
+"""tools/dataset_converters/create_data.py: errors on bad input, and the synthetic tiny dataset
+end to end."""
 from __future__ import annotations
 
 import pickle
@@ -20,8 +21,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 def test_cli_wrong_version_folder(tmp_path):
     (tmp_path / 'v1.0-mini').mkdir()
-    proc = subprocess.run([sys.executable, str(REPO / 'tools' / 'create_data.py'), 'nuscenes',
-                           '--root-path', str(tmp_path), '--version', 'v1.0-trainval'],
+    proc = subprocess.run([sys.executable,
+                           str(REPO / 'tools' / 'dataset_converters' / 'create_data.py'),
+                           'nuscenes', '--root-path', str(tmp_path), '--version', 'v1.0-trainval'],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2
     assert str(tmp_path / 'v1.0-trainval') in proc.stderr
@@ -50,7 +52,7 @@ def synthetic_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope='module')
 def infos(synthetic_root, tmp_path_factory) -> dict:
-    from tools import create_data
+    from tools.dataset_converters import create_data
     out = tmp_path_factory.mktemp('infos')
     written = create_data.main(['nuscenes', '--root-path', str(synthetic_root), '--version',
                                 'v1.0-mini', '--out-dir', str(out), '--max-sweeps', '2'])

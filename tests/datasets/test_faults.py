@@ -145,8 +145,8 @@ def test_infos_without_gaussianlss_keys_stop_at_construction(root):
     assert f'{root}/{TRAIN}' in msg
     assert "map_location, scene_token, instances[*]['visibility']" in msg
     assert "'category_name'" not in msg.split('lacks')[1].split('(sample')[0]
-    assert (f'python tools/create_data.py nuscenes --root-path {root}/ --version v1.0-mini '
-            '--extra-tag nuscenes') in msg
+    assert (f'python tools/dataset_converters/create_data.py nuscenes --root-path {root}/ '
+            '--version v1.0-mini --extra-tag nuscenes') in msg
     assert 'require_gaussianlss_keys=False' in msg
     # the opt-out builds (the annotation loader then needs require_bev_meta=False)
     assert len(_dataset(root, require_gaussianlss_keys=False)) == 3
@@ -164,7 +164,7 @@ def test_unloadable_info_file_names_the_command(root, content):
         _dataset(root)
     msg = str(info.value)
     assert f'info file {root}/{TRAIN} cannot be loaded as mmdet3d v2 nuScenes infos' in msg
-    assert f'python tools/create_data.py nuscenes --root-path {root}/' in msg
+    assert f'python tools/dataset_converters/create_data.py nuscenes --root-path {root}/' in msg
 
 
 def test_infos_of_another_version_than_the_data_root(root):

@@ -21,7 +21,7 @@ pytest.importorskip('shapely')
 pytest.importorskip('pyquaternion')
 
 import projects.GaussianLSS.nuscenes_synthetic as SYN  # noqa: E402
-from tools import create_synthetic_nuscenes as CLI  # noqa: E402
+from tools.dataset_converters import create_synthetic_nuscenes as CLI  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CAMERAS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
@@ -306,7 +306,8 @@ def test_bad_options_raise(tmp_path, tiny_root):
 
 @pytest.mark.parametrize('statement', [
     'import projects.GaussianLSS.nuscenes_synthetic as s; s.generate_synthetic_nuscenes',
-    'import runpy; runpy.run_path("tools/create_synthetic_nuscenes.py", run_name="not_main")',
+    'import runpy; runpy.run_path("tools/dataset_converters/create_synthetic_nuscenes.py", '
+    'run_name="not_main")',
 ])
 def test_generator_imports_no_model_framework(statement):
     """The generator package and its CLI load without torch, mmcv, mmengine or mmdet3d (and

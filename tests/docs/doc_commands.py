@@ -276,7 +276,7 @@ def substitute_lengths(script: str, args: list[str]) -> list[str]:
     if script in ('tools/quickstart.sh', 'tools/quickstart.py',
                   'tools/analysis/quickstart_ablation.py'):
         args = _set_option(_set_option(args, '--preset', 'tiny'), '--epochs', '1')
-    elif script == 'tools/create_synthetic_nuscenes.py':
+    elif script == 'tools/dataset_converters/create_synthetic_nuscenes.py':
         args = _set_option(args, '--preset', 'tiny')
     elif script == 'tools/detection_quickstart.py':
         args = _set_option(args, '--epochs', '1')

@@ -241,9 +241,9 @@ def _workspace(root: Path, tiny_set: Path, group: list[dc.DocCommand]) -> Path:
     made, written = set(), set()
     for c in group:
         prog, args = dc.program(dc.split_env(c.words)[1])
-        if prog == 'tools/create_synthetic_nuscenes.py' and '--out-dir' in args:
+        if prog == 'tools/dataset_converters/create_synthetic_nuscenes.py' and '--out-dir' in args:
             made.add(args[args.index('--out-dir') + 1].rstrip('/'))
-        if prog == 'tools/create_data.py' and '--root-path' in args:
+        if prog == 'tools/dataset_converters/create_data.py' and '--root-path' in args:
             written.add(args[args.index('--root-path') + 1].rstrip('/'))
     for name in ('data/nuscenes_synthetic', 'data/nuscenes_synthetic_tiny'):
         if name in made:

@@ -18,7 +18,7 @@ TRANSFORMS = 'projects.GaussianLSS.gaussianlss.datasets.transforms'
 @pytest.fixture(scope='module')
 def debug_root(tmp_path_factory) -> Path:
     from projects.GaussianLSS.nuscenes_synthetic import generate_synthetic_nuscenes
-    from tools import create_data
+    from tools.dataset_converters import create_data
 
     root = Path(generate_synthetic_nuscenes(tmp_path_factory.mktemp('dbg') / 'nus', preset='tiny',
                                             seed=0, write_debug=True))

@@ -6,8 +6,9 @@ Usage::
         [--samples N] [--draws K] [--out FILE.json]
 
 ROOT is a synthetic nuScenes set written with ``--write-debug``
-(``tools/create_synthetic_nuscenes.py --write-debug``): next to every camera image it keeps the
-renderer's per-pixel object ids and ray distances, i.e. where each annotated object was drawn.
+(``tools/dataset_converters/create_synthetic_nuscenes.py --write-debug``): next to every camera
+image it keeps the renderer's per-pixel object ids and ray distances, i.e. where each annotated
+object was drawn.
 Those pixels are the ground truth that nothing in the pipeline computed.
 
 For each case (a fixed augmentation: each BEV flip, rotation, scale, translation, each image
@@ -312,7 +313,8 @@ def run_case(dataset, index: int, loaders: list, rest: list, data_root: Path,
     maps = _debug_maps(data_root, original)
     if maps is None:
         raise FileNotFoundError(f'no debug maps under {data_root / "debug"}: write the set with '
-                                '`tools/create_synthetic_nuscenes.py --write-debug`')
+                                '`tools/dataset_converters/create_synthetic_nuscenes.py '
+                                '--write-debug`')
     np.random.seed(seed)
     augmented = Compose(rest)(copy.deepcopy(original))
     return check_case(original, augmented, maps)

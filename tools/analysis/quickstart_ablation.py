@@ -15,12 +15,12 @@ Usage::
 
 A seed ``s`` is both the training seed and the synthetic world the run trains and tests on:
 seed 0 is the quickstart's own ``data/nuscenes_synthetic``, seed ``s > 0`` a world generated
-with ``tools/create_synthetic_nuscenes.py --seed s`` into ``data/nuscenes_synthetic_seed<s>``
-(``--data-prefix``). Every setting is the quickstart recipe (``--epochs`` epochs, 16 by default)
-with one change (``SETTINGS``; ``--list`` prints them). Run ``<setting>/seed<s>`` trains in
-``WORK_ROOT/<setting>/seed<s>`` (log in ``quickstart.log``, the command and the machine in
-``ablation_run.json``); a run whose ``results.json`` exists is not trained again (unless
-``--retrain``).
+with ``tools/dataset_converters/create_synthetic_nuscenes.py --seed s`` into
+``data/nuscenes_synthetic_seed<s>`` (``--data-prefix``). Every setting is the quickstart
+recipe (``--epochs`` epochs, 16 by default) with one change (``SETTINGS``; ``--list`` prints
+them). Run ``<setting>/seed<s>`` trains in ``WORK_ROOT/<setting>/seed<s>`` (log in
+``quickstart.log``, the command and the machine in ``ablation_run.json``); a run whose
+``results.json`` exists is not trained again (unless ``--retrain``).
 
 Writes into ``--out-dir`` (default: the work root) ``quickstart_ablation.json`` (every run:
 setting, seed, held-out vehicle IoU, the depth-vs-LiDAR summary, the final retained fraction

@@ -1,8 +1,8 @@
 # nuscenes_det.py on nuScenes v1.0-mini: trained on mini_train, evaluated on mini_val
 # (NuScenesMetric takes the split from the info files' version), from the same data root.
 # Infos:
-#   python tools/create_data.py nuscenes --root-path data/nuscenes --version v1.0-mini \
-#       --extra-tag nuscenes-mini
+#   python tools/dataset_converters/create_data.py nuscenes --root-path data/nuscenes \
+#       --version v1.0-mini --extra-tag nuscenes-mini
 # The *_nus-mini detection configs list it in place of nuscenes_det.py. (A config that
 # inherits a full *_nus.py leaf cannot list it beside that leaf: mmengine refuses keys that
 # two bases both set; gaussianlss_r50_256x704_official_nus-mini.py repeats these lines.)

@@ -91,7 +91,7 @@ def resolve_lidar_path(info: dict, pts_prefix: str | None) -> str:
     if not isinstance(lp, dict) or not lp.get('lidar_path'):
         raise KeyError(f"the dataset info of sample {info.get('token', '?')} has no "
                        "lidar_points['lidar_path']: the info files must come from "
-                       'tools/create_data.py (mmdet3d v2 format)')
+                       'tools/dataset_converters/create_data.py (mmdet3d v2 format)')
     path = str(lp['lidar_path'])
     if osp.isabs(path) or osp.isfile(path) or not pts_prefix:
         return path

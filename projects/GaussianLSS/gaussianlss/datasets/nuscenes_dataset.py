@@ -18,7 +18,8 @@ __all__ = ['GaussianLSSNuScenesDataset']
 _DEFAULT_PREFIX = dict(pts='samples/LIDAR_TOP', sweeps='sweeps/LIDAR_TOP', img='',
                        **{cam: f'samples/{cam}' for cam in NUSCENES_CAMERAS})
 
-# Keys that tools/create_data.py adds to mmdet3d's infos (per sample / per instance).
+# Keys that tools/dataset_converters/create_data.py adds to mmdet3d's infos (per sample / per
+# instance).
 GAUSSIANLSS_SAMPLE_KEYS = ('map_location', 'scene_token')
 GAUSSIANLSS_INSTANCE_KEYS = ('visibility', 'category_name')
 # What an unreadable sample raises in the pipeline (missing/corrupt file: OSError; missing
@@ -31,10 +32,12 @@ SKIPPED_SAMPLES_KEY = 'skipped_samples'
 
 
 def create_data_command(data_root: str, version: str | None, ann_file: str) -> str:
-    """The tools/create_data.py command that writes ``ann_file`` under ``data_root``."""
+    """The tools/dataset_converters/create_data.py command that writes ``ann_file`` under
+    ``data_root``."""
     name = osp.basename(str(ann_file))
     tag = name.split('_infos_')[0] if '_infos_' in name else 'nuscenes'
-    return (f'python tools/create_data.py nuscenes --root-path {data_root or "<root>"} '
+    return (f'python tools/dataset_converters/create_data.py nuscenes '
+            f'--root-path {data_root or "<root>"} '
             f'--version {version or "<v1.0-trainval|v1.0-mini>"} --extra-tag {tag}')
 
 
@@ -60,22 +63,23 @@ class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
       annotated box and filter by visibility instead.
     * ``with_ann_in_test=True`` parses ``ann_info`` in test mode too, so the test pipeline can
       build BEV targets for the segmentation metrics (mmdet3d only fills ``eval_ann_info``).
-    * The extra instance keys written by ``tools/create_data.py`` (``visibility``,
-      ``category_name``) reach ``ann_info`` as arrays filtered like the boxes, and the
-      per-sample ``map_location``/``scene_token`` pass into the pipeline unchanged (mmdet3d
-      copies every info key). Samples without boxes get empty arrays for both.
+    * The extra instance keys written by ``tools/dataset_converters/create_data.py``
+      (``visibility``, ``category_name``) reach ``ann_info`` as arrays filtered like the
+      boxes, and the per-sample ``map_location``/``scene_token`` pass into the pipeline
+      unchanged (mmdet3d copies every info key). Samples without boxes get empty arrays for both.
     * Defaults for camera-only use: ``modality`` camera only, ``data_prefix`` with the six
       ``samples/CAM_*`` folders.
-    * ``metainfo['version']`` comes from the info file (``tools/create_data.py`` writes the
-      nuScenes version there) unless the config's ``metainfo`` sets it. mmdet3d keeps its
-      class default 'v1.0-trainval' instead, so ``NuScenesMetric`` (which picks the devkit
-      split from it: 'v1.0-mini' -> mini_val, 'v1.0-trainval' -> val) would look for
-      v1.0-trainval tables in a v1.0-mini (or synthetic) dataset.
+    * ``metainfo['version']`` comes from the info file
+      (``tools/dataset_converters/create_data.py`` writes the nuScenes version there) unless
+      the config's ``metainfo`` sets it. mmdet3d keeps its class default 'v1.0-trainval'
+      instead, so ``NuScenesMetric`` (which picks the devkit split from it: 'v1.0-mini' ->
+      mini_val, 'v1.0-trainval' -> val) would look for v1.0-trainval tables in a v1.0-mini
+      (or synthetic) dataset.
     * An index from ``GaussianLSSSeededSampler`` seeds the sample's random augmentation
       (``SeededSamplesMixin``, datasets/seeded_samples.py), for exact resumes.
 
     Checks of the info file at construction (each stops with the file, the key and the
-    ``tools/create_data.py`` command that writes a correct one):
+    ``tools/dataset_converters/create_data.py`` command that writes a correct one):
 
     * the file cannot be read, or is not an mmdet3d v2 info file (e.g. the legacy
       ``infos``/``metadata`` format of mmdet3d < 1.0);
@@ -98,9 +102,10 @@ class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
     Args:
         keep_empty_boxes: keep boxes without points (see above).
         with_ann_in_test: parse annotations in test mode (see above).
-        require_gaussianlss_keys: stop on infos without the keys of ``tools/create_data.py``
-            (see above). False accepts mmdet3d's own infos; then ``LoadGaussianLSSAnnotations3D``
-            needs ``require_bev_meta=False`` and ``GaussianLSSMapLayers`` cannot be used.
+        require_gaussianlss_keys: stop on infos without the keys of
+            ``tools/dataset_converters/create_data.py`` (see above). False accepts mmdet3d's
+            own infos; then ``LoadGaussianLSSAnnotations3D`` needs ``require_bev_meta=False``
+            and ``GaussianLSSMapLayers`` cannot be used.
         skip_bad_samples: skip unreadable training samples (see above).
         **kwargs: ``NuScenesDataset`` arguments.
     """
@@ -166,7 +171,8 @@ class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
                     f'`{create_data_command(root, versions[0], self.ann_file)}`')
 
     def _check_gaussianlss_keys(self, data_list: list[dict], version: str | None) -> None:
-        """Stop on infos without the per-sample/per-instance keys of tools/create_data.py."""
+        """Stop on infos without the per-sample/per-instance keys of
+        tools/dataset_converters/create_data.py."""
         for index, info in enumerate(data_list):
             missing = [k for k in GAUSSIANLSS_SAMPLE_KEYS if k not in info]
             missing += [f'instances[*][{k!r}]' for k in GAUSSIANLSS_INSTANCE_KEYS
@@ -176,7 +182,8 @@ class GaussianLSSNuScenesDataset(SeededSamplesMixin, NuScenesDataset):
                 raise KeyError(
                     f'info file {self.ann_file} lacks {", ".join(missing)} (sample {index}, '
                     f"token {info.get('token', '?')}): it was not made by this project's "
-                    f'tools/create_data.py (mmdet3d\'s own converter drops these keys); '
+                    f'tools/dataset_converters/create_data.py (mmdet3d\'s own converter drops '
+                    f'these keys); '
                     f'regenerate it with `{cmd}`, or set the dataset\'s '
                     'require_gaussianlss_keys=False (then LoadGaussianLSSAnnotations3D needs '
                     'require_bev_meta=False and GaussianLSSMapLayers cannot run)')

@@ -184,8 +184,8 @@ class LoadGaussianLSSAnnotations3D(LoadAnnotations3D):
           (e.g. ``'vehicle.emergency.police'``).
 
     They come from the ``visibility``/``category_name`` instance keys that
-    ``tools/create_data.py`` writes (and :class:`GaussianLSSNuScenesDataset` carries into
-    ``ann_info``).
+    ``tools/dataset_converters/create_data.py`` writes (and
+    :class:`GaussianLSSNuScenesDataset` carries into ``ann_info``).
 
     Args:
         require_bev_meta: raise if the infos lack ``visibility``/``category_name``. If False,
@@ -223,7 +223,7 @@ class LoadGaussianLSSAnnotations3D(LoadAnnotations3D):
             missing = [k for k, v in (('visibility', vis), ('category_name', names)) if v is None]
             raise KeyError(f'instance keys {missing} are missing from the infos of sample '
                            f'{_sample_name(results)}; regenerate the info files with '
-                           '`python tools/create_data.py nuscenes ...` or set '
+                           '`python tools/dataset_converters/create_data.py nuscenes ...` or set '
                            'require_bev_meta=False')
         if vis is None:
             vis = np.full(n, self.default_visibility, dtype=np.int64)

@@ -130,9 +130,10 @@ class _MapGeometry:
 class GaussianLSSMapLayers(BaseTransform):
     """Rasterise map-expansion layers on the BEV grid, following the BEV augmentation.
 
-    Reads ``map_location`` (written per sample by ``tools/create_data.py``), ``ego2global``
-    (4, 4), ``lidar_points['lidar2ego']`` (4, 4) and ``lidar_aug_matrix`` (4, 4, identity if
-    absent). Writes ``gt_bev_map`` (L, H, W) uint8 {0, 1} and ``bev_map_layers`` (L names).
+    Reads ``map_location`` (written per sample by
+    ``tools/dataset_converters/create_data.py``), ``ego2global`` (4, 4),
+    ``lidar_points['lidar2ego']`` (4, 4) and ``lidar_aug_matrix`` (4, 4, identity if absent).
+    Writes ``gt_bev_map`` (L, H, W) uint8 {0, 1} and ``bev_map_layers`` (L names).
 
     Args:
         data_root: nuScenes root containing ``maps/expansion/<location>.json``.
@@ -193,7 +194,8 @@ class GaussianLSSMapLayers(BaseTransform):
         location = results.get('map_location')
         if not location:
             raise KeyError(f"results has no 'map_location' (sample {results.get('token', '?')}); "
-                           'create the info files with `python tools/create_data.py nuscenes` '
+                           'create the info files with '
+                           '`python tools/dataset_converters/create_data.py nuscenes` '
                            '(it stores the log location per sample)')
         for key in ('ego2global', 'lidar_points'):
             if key not in results:

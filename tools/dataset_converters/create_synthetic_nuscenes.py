@@ -2,12 +2,13 @@
 
 Usage::
 
-    python tools/create_synthetic_nuscenes.py --out-dir data/nuscenes_synthetic --preset default
-    python tools/create_synthetic_nuscenes.py --out-dir /tmp/nus_tiny --preset tiny --seed 1 \\
-        --num-scenes 3 --samples-per-scene 5 --image-size 800 450
+    python tools/dataset_converters/create_synthetic_nuscenes.py \\
+        --out-dir data/nuscenes_synthetic --preset default
+    python tools/dataset_converters/create_synthetic_nuscenes.py --out-dir /tmp/nus_tiny \\
+        --preset tiny --seed 1 --num-scenes 3 --samples-per-scene 5 --image-size 800 450
 
 The output loads with ``nuscenes.NuScenes(version='v1.0-mini', dataroot=OUT_DIR)``; run
-``tools/create_data.py`` on it next to make the info files.
+``tools/dataset_converters/create_data.py`` on it next to make the info files.
 
 The generator is the package ``projects.GaussianLSS.nuscenes_synthetic``, which needs only
 numpy, opencv, shapely and pyquaternion (not torch or mmdet3d).

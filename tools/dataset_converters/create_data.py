@@ -2,8 +2,9 @@
 
 Usage (mmdet3d's command line, nuScenes only)::
 
-    python tools/create_data.py nuscenes --root-path data/nuscenes --version v1.0-trainval \
-        [--out-dir data/nuscenes] [--extra-tag nuscenes] [--max-sweeps 10] [--no-map-check]
+    python tools/dataset_converters/create_data.py nuscenes --root-path data/nuscenes \
+        --version v1.0-trainval [--out-dir data/nuscenes] [--extra-tag nuscenes] \
+        [--max-sweeps 10] [--no-map-check]
 
 writes ``<out-dir>/<extra-tag>_infos_train.pkl`` and ``_val.pkl`` (v1.0-mini: the devkit's
 mini_train/mini_val; v1.0-test: ``_infos_test.pkl``). The content is made by mmdet3d 1.4's own
