@@ -99,7 +99,7 @@ Models:
       Resolution: 224x480
       Visibility: 'all'
       Results Source: 'the authors'' README checkpoint table (HCIS-Lab/GaussianLSS) and paper Table 1, not measured here'
-      Weights Conversion: 'python tools/convert_official_checkpoint.py effb4_224_480_1.ckpt effb4_224_480_1.pth'
+      Weights Conversion: 'python tools/model_converters/convert_official_checkpoint.py effb4_224_480_1.ckpt effb4_224_480_1.pth'
     Results:
       - Task: BEV Semantic Segmentation
         Dataset: nuScenes
@@ -129,7 +129,7 @@ Models:
       Resolution: 224x480
       Visibility: '>= 2 (40 % visible)'
       Results Source: 'the authors'' README checkpoint table (HCIS-Lab/GaussianLSS) and paper Table 1, not measured here'
-      Weights Conversion: 'python tools/convert_official_checkpoint.py effb4_224_480_2.ckpt effb4_224_480_2.pth --config configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_vis_official.py'
+      Weights Conversion: 'python tools/model_converters/convert_official_checkpoint.py effb4_224_480_2.ckpt effb4_224_480_2.pth --config configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_vis_official.py'
     Results:
       - Task: BEV Semantic Segmentation
         Dataset: nuScenes
@@ -422,7 +422,7 @@ Models:
       Backbone: 'ResNet-50 (nuImages init)'
       Resolution: 256x704
       Results Source: 'the header of the authors'' configs/r50_nuimg_704x256.py (HCIS-Lab/GaussianLSS-3D-Detection), nuScenes val, not measured here; the paper''s detection table gives NDS 34.0 / mAP 26.6'
-      Weights Conversion: 'python tools/convert_official_checkpoint.py gaussianlss_r50.pth gaussianlss_r50_converted.pth'
+      Weights Conversion: 'python tools/model_converters/convert_official_checkpoint.py gaussianlss_r50.pth gaussianlss_r50_converted.pth'
     Results:
       - Task: 3D Object Detection
         Dataset: nuScenes

@@ -4,8 +4,8 @@
 # their OneCycle schedule of 360,000 steps, their gradient and initialisation) with the
 # pedestrian group (their `ped`, `ped_center`, `ped_offset` towers) and visibility filtering
 # (nuScenes token >= 2, their `min_visibility: 2`) in the losses and the metric. Their
-# checkpoints of this run convert onto it (tools/convert_official_checkpoint.py picks it for
-# a checkpoint with `ped` towers). docs/reproduction.md.
+# checkpoints of this run convert onto it (tools/model_converters/convert_official_checkpoint.py
+# picks it for a checkpoint with `ped` towers). docs/reproduction.md.
 _base_ = './gaussianlss_effb4_224x480_vehicle_official.py'
 model = dict(bev_head=dict(groups=('pedestrian', ), min_visibility=2))
 val_evaluator = dict(classes=['pedestrian'], min_visibility=2)

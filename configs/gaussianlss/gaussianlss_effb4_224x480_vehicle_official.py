@@ -12,9 +12,9 @@ _base_ = [
 # one render; their gradient on the Gaussian means (their CUDA backward's 0.5 W / 0.5 H
 # screen-space factor, x 100 on the 200 x 200 grid; docs/reproduction.md); the decoder in their
 # BEV row order (front first), so that their checkpoints convert exactly
-# (tools/convert_official_checkpoint.py); PyTorch's default initialisation of every conv of
-# the branches, decoder and heads, as their plain torch layers (mmcv's ConvModule would start
-# them with Kaiming fan-out, 2.25-2.45x the weight std)
+# (tools/model_converters/convert_official_checkpoint.py); PyTorch's default initialisation of
+# every conv of the branches, decoder and heads, as their plain torch layers (mmcv's ConvModule
+# would start them with Kaiming fan-out, 2.25-2.45x the weight std)
 model = dict(view_transform=dict(bev_scales=(200, ), mean_grad='authors', conv_init='pytorch'),
              bev_decoder=dict(flip_rows=True, conv_init='pytorch'),
              bev_head=dict(conv_init='pytorch'))

@@ -53,7 +53,8 @@ def test_metafile_structure_and_paths(meta):
                     assert key.endswith(('(paper)', '(authors)')), (m['Name'], key)
         if 'Weights' in m:
             conv = m['Metadata']['Weights Conversion']
-            assert conv.startswith('python tools/convert_official_checkpoint.py '), m['Name']
+            assert conv.startswith(
+                'python tools/model_converters/convert_official_checkpoint.py '), m['Name']
             given = re.search(r'--config (\S+)', conv)
             if given:
                 assert given.group(1) == m['Config'], m['Name']
@@ -89,7 +90,7 @@ def test_readme_zoo_rows_point_at_existing_configs_and_the_metafile_weights(meta
         assert paths, f'zoo row without a config: {row[:80]}'
         for p in paths:
             assert (REPO / p).is_file(), f'{p} (README model zoo) does not exist'
-        assert 'python tools/convert_official_checkpoint.py ' in row, row[:80]
+        assert 'python tools/model_converters/convert_official_checkpoint.py ' in row, row[:80]
         links = re.findall(r'\]\((https?://[^)]+)\)', row)
         assert len(links) == 1, row[:80]
         assert links[0] in weights, f'{links[0]} is not a Weights of configs/metafile.yml'

@@ -1,4 +1,5 @@
-"""tools/convert_official_checkpoint.py: the authors' vehicle checkpoint onto the _official config.
+"""tools/model_converters/convert_official_checkpoint.py: the authors' vehicle checkpoint onto
+the _official config.
 
 The source is built from ``tests/data/official/gaussianlss_effb4_224x480_vehicle_keys.json``
 (the names and shapes of the authors' checkpoint, recorded from their modules; no weights),
@@ -31,7 +32,7 @@ def _close(got, expected):
 
 @pytest.fixture(scope='module')
 def conv():
-    from tools import convert_official_checkpoint
+    from tools.model_converters import convert_official_checkpoint
     return convert_official_checkpoint
 
 

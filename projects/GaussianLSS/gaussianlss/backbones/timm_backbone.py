@@ -22,12 +22,12 @@ never downloads).
 
 The authors' backbone is ``efficientnet_pytorch``'s ``EfficientNet.from_pretrained
 ('efficientnet-b4')`` cut after block 21. timm's ``tf_efficientnet_b4`` is the same network
-(block for block, tensor for tensor; ``tools/convert_official_checkpoint.py`` maps one onto the
-other) and ``tf_efficientnet_b4.aa_in1k`` is a port of the same TensorFlow checkpoint (the
-AutoAugment-trained EfficientNet-B4, which efficientnet_pytorch ships since its July 2019
-release). Their layer settings are arguments here: BN eps 1e-3 (timm's ``tf_`` default) and
-momentum 0.01 (``bn_momentum=0.01``), drop-connect 0.2 x idx / 22 over the 22 kept blocks
-(``drop_path_rate=0.2 * 32 / 22``: timm spreads the rate over all 32 blocks of B4), and
+(block for block, tensor for tensor; ``tools/model_converters/convert_official_checkpoint.py``
+maps one onto the other) and ``tf_efficientnet_b4.aa_in1k`` is a port of the same TensorFlow
+checkpoint (the AutoAugment-trained EfficientNet-B4, which efficientnet_pytorch ships since its
+July 2019 release). Their layer settings are arguments here: BN eps 1e-3 (timm's ``tf_``
+default) and momentum 0.01 (``bn_momentum=0.01``), drop-connect 0.2 x idx / 22 over the 22 kept
+blocks (``drop_path_rate=0.2 * 32 / 22``: timm spreads the rate over all 32 blocks of B4), and
 TensorFlow "same" padding fixed for a 380 x 380 input (``same_padding_input_size=380``, see
 :func:`_freeze_same_padding`).
 

@@ -60,4 +60,4 @@ class GaussianLSSCheckpointMatchHook(Hook):
         raise ValueError(f'the checkpoint {runner.cfg.get("load_from")} does not fit the model '
                          f'of this config: ' + '; '.join(parts) + '. Was it trained with '
                          'another config? (An authors\' checkpoint needs '
-                         'tools/convert_official_checkpoint.py first.)')
+                         'tools/model_converters/convert_official_checkpoint.py first.)')

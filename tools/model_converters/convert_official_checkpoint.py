@@ -1,6 +1,6 @@
 """Convert a checkpoint of the authors' code (GaussianLSS segmentation or 3D detection) to ours.
 
-    python tools/convert_official_checkpoint.py SRC DST \
+    python tools/model_converters/convert_official_checkpoint.py SRC DST \
         [--config configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_official.py]
 
 ``SRC`` is one of their Lightning checkpoints (``effb4_224_480_1.ckpt``: a dict with
@@ -79,7 +79,7 @@ from typing import Sequence
 import torch
 
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_vehicle_official.py'
 DEFAULT_PED_CONFIG = \
     REPO / 'configs' / 'gaussianlss' / 'gaussianlss_effb4_224x480_pedestrian_official.py'
