@@ -2,9 +2,9 @@
 # The GPU check, for a machine with a GPU, torch and nvcc (no network needed): builds ops/_C*.so
 # with the CUDA kernels in place, runs the op tests (CPU against CUDA, gradcheck on CUDA), the
 # direct CUDA-vs-CPU comparison of tools/cuda_check.py, the op benchmark when
-# tools/benchmarks/benchmark_rasterize.py exists, and, when mmcv / mmdet / mmdet3d import, the
-# model benchmark (tools/benchmark.py: GaussianLSS vs the LSS baseline, random inputs with the
-# nuScenes cameras, on CUDA). Without them the model step is skipped with a line in
+# tools/analysis_tools/benchmark_rasterize.py exists, and, when mmcv / mmdet / mmdet3d import,
+# the model benchmark (tools/analysis_tools/benchmark.py: GaussianLSS vs the LSS baseline, random
+# inputs with the nuScenes cameras, on CUDA). Without them the model step is skipped with a line in
 # summary.txt; the op steps need only torch.
 #
 #   bash tools/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
@@ -53,11 +53,11 @@ step build build.log env FORCE_CUDA=1 "$PY" setup.py build_ext --inplace || {
 step pytest pytest.log "$PY" -m pytest tests/ops -q -rfEs -p no:cacheprovider
 step compare compare.txt "$PY" tools/cuda_check.py compare
 step time time.txt "$PY" tools/cuda_check.py time
-if [[ -f tools/benchmarks/benchmark_rasterize.py ]]; then
-  step benchmark benchmark.txt "$PY" tools/benchmarks/benchmark_rasterize.py --device cuda \
+if [[ -f tools/analysis_tools/benchmark_rasterize.py ]]; then
+  step benchmark benchmark.txt "$PY" tools/analysis_tools/benchmark_rasterize.py --device cuda \
     --out "$OUT_DIR/benchmark.md"
 else
-  summary "benchmark: tools/benchmarks/benchmark_rasterize.py not present, skipped"
+  summary "benchmark: tools/analysis_tools/benchmark_rasterize.py not present, skipped"
 fi
 # the model benchmark needs the mmdet3d stack; the GPU machines may have torch alone
 if deps_err="$("$PY" -c 'import mmcv, mmdet, mmdet3d' 2>&1)"; then
@@ -66,11 +66,11 @@ if deps_err="$("$PY" -c 'import mmcv, mmdet, mmdet3d' 2>&1)"; then
   [[ ${#MODEL_CFGS[@]} -ge 2 ]] && compare=(--compare "${MODEL_CFGS[1]}")
   model_md="$(mktemp)"
   t0=$SECONDS
-  "$PY" tools/benchmark.py "${MODEL_CFGS[0]}" "${compare[@]}" --device cuda --inputs random \
+  "$PY" tools/analysis_tools/benchmark.py "${MODEL_CFGS[0]}" "${compare[@]}" --device cuda --inputs random \
     --batch-size "${MODEL_BATCH:-1}" --iters "${MODEL_ITERS:-30}" --warmup 10 \
     --out-md "$model_md" 2>&1 | tee -a "$OUT_DIR/benchmark.txt"
   rc=${PIPESTATUS[0]}
-  { echo; echo "## Model benchmark (tools/benchmark.py)"; echo; cat "$model_md"; } \
+  { echo; echo "## Model benchmark (tools/analysis_tools/benchmark.py)"; echo; cat "$model_md"; } \
     >>"$OUT_DIR/benchmark.md"
   rm -f "$model_md"
   summary "model benchmark: $([[ $rc == 0 ]] && echo ok || echo "FAILED (rc=$rc)") in $((SECONDS - t0)) s, log benchmark.txt, tables benchmark.md"

@@ -15,7 +15,7 @@ Steps, each printed as it runs:
    mini_train scenes;
 4. evaluate on the held-out mini_val scenes (``BEVIoUMetric``);
 5. compare the depth distributions with the LiDAR of the same scenes
-   (``tools/analysis/depth_uncertainty.py``'s metrics: AbsRel, coverage of mean +- 1 sigma,
+   (``tools/analysis_tools/depth_uncertainty.py``'s metrics: AbsRel, coverage of mean +- 1 sigma,
    AUSE);
 6. write into ``--work-dir``: ``config.py``, ``results.json`` (metrics, the depth-uncertainty
    summary, wall times, machine load, and ``checkpoint``: the path of the last epoch's

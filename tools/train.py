@@ -120,7 +120,7 @@ def build_cfg(args: argparse.Namespace):
 
 def _cpu_distributed(cfg) -> None:
     """``--launcher pytorch`` without CUDA: gloo process group and CPU DDP (see
-    ``tools/analysis/tool_utils.setup_cpu_distributed``)."""
+    ``gaussianlss_tools/tool_utils.setup_cpu_distributed``)."""
     tool_utils.setup_cpu_distributed(cfg)
 
 

@@ -274,15 +274,15 @@ def substitute_lengths(script: str, args: list[str]) -> list[str]:
     """The tiny-set sizes: the preset, epochs, iterations of the tools that have them."""
     args = [_EPOCH_CKPT.sub('epoch_1.pth', a) for a in args]
     if script in ('tools/quickstart.sh', 'tools/quickstart.py',
-                  'tools/analysis/quickstart_ablation.py'):
+                  'tools/analysis_tools/quickstart_ablation.py'):
         args = _set_option(_set_option(args, '--preset', 'tiny'), '--epochs', '1')
     elif script == 'tools/dataset_converters/create_synthetic_nuscenes.py':
         args = _set_option(args, '--preset', 'tiny')
     elif script == 'tools/detection_quickstart.py':
         args = _set_option(args, '--epochs', '1')
-    elif script in ('tools/train.py', 'tools/analysis/k_sweep.py'):
+    elif script in ('tools/train.py', 'tools/analysis_tools/k_sweep.py'):
         args = args + ['--cfg-options', *ONE_EPOCH]
-    elif script == 'tools/benchmark.py':
+    elif script == 'tools/analysis_tools/benchmark.py':
         args = _set_option(_set_option(args, '--iters', '2'), '--warmup', '1')
     elif script in ('-m pytest', 'tools/run_tests.sh'):
         # the tests they select are this suite's: here they only collect them

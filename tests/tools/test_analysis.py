@@ -11,7 +11,7 @@ import pytest
 
 
 def _tool(name: str):
-    return importlib.import_module(f'tools.analysis.{name}')
+    return importlib.import_module(f'tools.analysis_tools.{name}')
 
 
 def _png(path: Path, min_w: int = 300, min_h: int = 200) -> np.ndarray:

@@ -1,5 +1,5 @@
-"""tools/benchmark.py on the tiny synthetic set: the table, the JSON and the two-config
-ratios, with dataset and random inputs."""
+"""tools/analysis_tools/benchmark.py on the tiny synthetic set: the table, the JSON and the
+two-config ratios, with dataset and random inputs."""
 from __future__ import annotations
 
 import json
@@ -12,7 +12,7 @@ STAGES = ['img_backbone', 'img_neck', 'view_transform', 'bev_decoder', 'bev_head
 
 
 def _benchmark():
-    from tools import benchmark
+    from tools.analysis_tools import benchmark
     return benchmark
 
 

@@ -1,4 +1,4 @@
-"""tools/analysis/check_detection_geometry.py: the detection pipeline's boxes agree with the
+"""tools/analysis_tools/check_detection_geometry.py: the detection pipeline's boxes agree with the
 rendered objects after every augmentation, and the check sees a box whose heading, centre or
 image matrix is wrong."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.analysis import check_detection_geometry as geo
+from tools.analysis_tools import check_detection_geometry as geo
 
 TRANSFORMS = 'projects.GaussianLSS.gaussianlss.datasets.transforms'
 

@@ -1,4 +1,4 @@
-"""tools/analysis/plot_log.py on hand-written mmengine scalars.json files (no seaborn)."""
+"""tools/analysis_tools/plot_log.py on hand-written mmengine scalars.json files (no seaborn)."""
 from __future__ import annotations
 
 import json
@@ -31,7 +31,7 @@ def _work_dir(root: Path, name: str, records: list[dict], stamp='20260101_000000
 
 
 def test_series_put_training_at_iter_and_validation_at_its_epochs_end():
-    from tools.analysis import plot_log
+    from tools.analysis_tools import plot_log
     assert plot_log.series(RECORDS, 'loss') == ([2, 4, 6, 8], [1.0, 0.8, 0.7, 0.5])
     assert plot_log.series(RECORDS, 'vehicle/iou@0.50') == ([4, 8], [0.10, 0.25])
     # an iteration-based run: no 'epoch', validation's step is the iteration
@@ -51,7 +51,7 @@ def test_cli_plots_two_runs_and_prints_the_table(tmp_path):
     b = _work_dir(tmp_path, 'lss', [{**r, 'loss': 2 * r['loss']} if 'loss' in r else r
                                     for r in RECORDS])
     out = tmp_path / 'plots' / 'log.png'
-    done = subprocess.run([sys.executable, str(REPO / 'tools/analysis/plot_log.py'), str(a),
+    done = subprocess.run([sys.executable, str(REPO / 'tools/analysis_tools/plot_log.py'), str(a),
                            str(b), '--keys', 'loss', 'vehicle/iou@0.50', '--out', str(out)],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -66,7 +66,7 @@ def test_cli_plots_two_runs_and_prints_the_table(tmp_path):
 
 def test_cli_errors_name_the_available_keys_and_the_missing_log(tmp_path):
     a = _work_dir(tmp_path, 'glss', RECORDS)
-    tool = str(REPO / 'tools/analysis/plot_log.py')
+    tool = str(REPO / 'tools/analysis_tools/plot_log.py')
     done = subprocess.run([sys.executable, tool, str(a), '--keys', 'acc'],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2

@@ -1,4 +1,4 @@
-"""tools/analysis/quickstart_ablation.py: every setting is the quickstart with its one change,
+"""tools/analysis_tools/quickstart_ablation.py: every setting is the quickstart with its one change,
 the table's statistics, and a two-run grid end to end on tiny worlds."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from tools import quickstart
-from tools.analysis import quickstart_ablation as qa
+from tools.analysis_tools import quickstart_ablation as qa
 
 #: what each setting must change in the built view transform (attribute: value) or epochs
 EXPECTED = {

@@ -1,7 +1,7 @@
 r"""Depth uncertainty against LiDAR: is the predicted depth distribution right, and is its
 spread an honest uncertainty?
 
-Three parts, used by ``tools/analysis/depth_uncertainty.py`` and ``tools/quickstart.py``:
+Three parts, used by ``tools/analysis_tools/depth_uncertainty.py`` and ``tools/quickstart.py``:
 
 1. **LiDAR depth per feature pixel** (:func:`load_lidar_points`, :func:`lidar_feature_depths`).
    The points of a sample (LIDAR_TOP frame, mmdet3d's ``LoadPointsFromFile`` format) go

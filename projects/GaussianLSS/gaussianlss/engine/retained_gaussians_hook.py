@@ -12,7 +12,7 @@ of an epoch (and all ranks) the hook reports
 
 (mean retained fraction, mean retained and candidate Gaussians per sample, ``B_i`` the batch
 size), as one JSON line per epoch in ``<work_dir>/retained_gaussians.jsonl`` and in the log;
-``tools/analysis/plot_retained_gaussians.py`` plots the file.
+``tools/analysis_tools/plot_retained_gaussians.py`` plots the file.
 """
 from __future__ import annotations
 

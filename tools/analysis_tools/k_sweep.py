@@ -4,13 +4,14 @@ configuration, or collect finished runs, into one IoU table and a plot.
 Usage::
 
     # the paper's sweep configs, each trained and tested in WORK_ROOT/<config name>
-    python tools/analysis/k_sweep.py configs/gaussianlss/*_k*.py --work-root work_dirs/k_sweep
+    python tools/analysis_tools/k_sweep.py configs/gaussianlss/*_k*.py --work-root work_dirs/k_sweep
 
     # one base config with k overridden (work dirs WORK_ROOT/<name>_k<k>)
-    python tools/analysis/k_sweep.py CONFIG --ks 0.5 1.0 2.0 --work-root DIR [--cfg-options ..]
+    python tools/analysis_tools/k_sweep.py CONFIG --ks 0.5 1.0 2.0 --work-root DIR \\
+        [--cfg-options ..]
 
     # collect only (no training): the same command with --collect-only, or any work dirs
-    python tools/analysis/k_sweep.py --work-dirs DIR1 DIR2 ... --out-dir DIR
+    python tools/analysis_tools/k_sweep.py --work-dirs DIR1 DIR2 ... --out-dir DIR
 
 A run's result is ``<work dir>/k_sweep_result.json`` (config, k, test metrics), written after
 its test; runs that have one are not trained again (unless ``--retrain``). Work dirs of other

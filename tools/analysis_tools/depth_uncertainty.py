@@ -3,7 +3,7 @@ or LSS model compared with the LiDAR depths of the test split.
 
 Usage::
 
-    python tools/analysis/depth_uncertainty.py CONFIG CHECKPOINT [--data-root DIR]
+    python tools/analysis_tools/depth_uncertainty.py CONFIG CHECKPOINT [--data-root DIR]
         [--out-dir DIR] [--max-samples N] [--opacity-weighted] [--distance-bins E0 E1 ...]
         [--batch-size B] [--seed S] [--cfg-options ...]
 

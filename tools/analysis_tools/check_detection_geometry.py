@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/analysis/check_detection_geometry.py [CONFIG ...] --data-root ROOT
+    python tools/analysis_tools/check_detection_geometry.py [CONFIG ...] --data-root ROOT
         [--samples N] [--draws K] [--out FILE.json]
 
 ROOT is a synthetic nuScenes set written with ``--write-debug``

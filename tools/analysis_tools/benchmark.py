@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/benchmark.py CONFIG [CHECKPOINT] [--compare CONFIG2 [CHECKPOINT2]]
+    python tools/analysis_tools/benchmark.py CONFIG [CHECKPOINT] [--compare CONFIG2 [CHECKPOINT2]]
         [--device cpu|cuda] [--batch-size B] [--warmup W] [--iters I] [--inputs dataset|random]
         [--data-root DIR] [--threads T] [--out-json FILE] [--out-md FILE] [--cfg-options ...]
 

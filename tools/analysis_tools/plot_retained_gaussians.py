@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/analysis/plot_retained_gaussians.py WORK_DIR_OR_JSONL [...] [--labels ...]
+    python tools/analysis_tools/plot_retained_gaussians.py WORK_DIR_OR_JSONL [...] [--labels ...]
         [--out FILE.png]
 
 Reads the JSON lines that :class:`GaussianLSSRetainedGaussiansHook` writes

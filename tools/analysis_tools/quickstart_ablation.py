@@ -4,14 +4,14 @@
 Usage::
 
     # the whole grid (every setting x seeds 0 1 2), two runs at a time
-    python tools/analysis/quickstart_ablation.py --jobs 2 --out-dir docs/benchmarks
+    python tools/analysis_tools/quickstart_ablation.py --jobs 2 --out-dir docs/benchmarks
 
     # some settings and seeds; the table keeps the runs recorded before
-    python tools/analysis/quickstart_ablation.py --settings gaussianlss lss --seeds 1 2 \\
+    python tools/analysis_tools/quickstart_ablation.py --settings gaussianlss lss --seeds 1 2 \\
         --out-dir docs/benchmarks
 
     # table only (no training): what has run under --work-root, plus the recorded runs
-    python tools/analysis/quickstart_ablation.py --collect-only --out-dir docs/benchmarks
+    python tools/analysis_tools/quickstart_ablation.py --collect-only --out-dir docs/benchmarks
 
 A seed ``s`` is both the training seed and the synthetic world the run trains and tests on:
 seed 0 is the quickstart's own ``data/nuscenes_synthetic``, seed ``s > 0`` a world generated
@@ -363,7 +363,7 @@ def markdown(runs: list[dict], missing: list[tuple[str, int]]) -> str:
           _mean_range(p['stats'], digits=4, signed=True)]
          for p in paired_differences(runs)])
     parts = ['# Quickstart ablation grid', '',
-             'Written by `tools/analysis/quickstart_ablation.py` from each run\'s '
+             'Written by `tools/analysis_tools/quickstart_ablation.py` from each run\'s '
              '`results.json`. Held-out (mini_val) vehicle IoU at threshold 0.50; depth vs '
              'LiDAR of the same scenes; "retained": the fraction of Gaussians above the '
              'opacity threshold at the last training iteration; "load": the 1-min load '

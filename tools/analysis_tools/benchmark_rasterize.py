@@ -16,7 +16,7 @@ bandwidth floor and our time / floor, and the (pixel, Gaussian) pairs that pass 
 cut (dense count: the compositing work no kernel can skip at that grid).
 
 Usage (from the repo root):
-    PYTHONPATH=. python tools/benchmarks/benchmark_rasterize.py [--device cuda]
+    PYTHONPATH=. python tools/analysis_tools/benchmark_rasterize.py [--device cuda]
         [--out results.md | results.json] [--repeats 20] [--no-reference] [--threads 1]
         [--timer thread]   # with --threads 1: min CPU time of the thread, not wall time
 """

@@ -10,9 +10,9 @@ Python API is used (``rasterize_bev_gaussians_with_state`` + ``torch.autograd.gr
 file saved with one schema of the raw ops can be compared against a build with another.
 
 Usage (from the repo root, with ops/_C*.so built):
-    python tools/benchmarks/check_cpu_bits.py save /tmp/before.pt
+    python tools/analysis_tools/check_cpu_bits.py save /tmp/before.pt
     ... change and rebuild ...
-    python tools/benchmarks/check_cpu_bits.py compare /tmp/before.pt
+    python tools/analysis_tools/check_cpu_bits.py compare /tmp/before.pt
 """
 from __future__ import annotations
 
@@ -30,8 +30,12 @@ _WORKER = r'''
 import sys, torch
 import importlib, os
 # The worker runs in the checkout sys.argv[2] (its working directory, which `python -c` puts
-# first on sys.path): what it imports is that checkout's, the benchmark's inputs included.
-br = importlib.import_module('tools.benchmarks.benchmark_rasterize')
+# first on sys.path): what it imports is that checkout's, the benchmark's inputs included
+# (tools/analysis_tools/, or tools/benchmarks/ in checkouts from before the move).
+br = importlib.import_module(
+    'tools.analysis_tools.benchmark_rasterize'
+    if os.path.isfile('tools/analysis_tools/benchmark_rasterize.py')
+    else 'tools.benchmarks.benchmark_rasterize')
 # The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
 # before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
 # another checkout's).

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/analysis/plot_log.py WORK_DIR_OR_SCALARS_JSON [...] [--keys loss lr ...]
+    python tools/analysis_tools/plot_log.py WORK_DIR_OR_SCALARS_JSON [...] [--keys loss lr ...]
         [--labels NAME ...] [--out FILE.png]
 
 Reads what mmengine's ``LocalVisBackend`` (the configs' ``vis_backends``) writes:

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python tools/analysis/iou_vs_distance.py CONFIG CHECKPOINT [--compare CONFIG2 CHECKPOINT2]
+    python tools/analysis_tools/iou_vs_distance.py CONFIG CHECKPOINT [--compare CONFIG2 CHECKPOINT2]
         [--distances 0 10 20 30 40] [--out-dir DIR] [--data-root DIR] [--cfg-options ...]
-    python tools/analysis/iou_vs_distance.py --from-json A.json [B.json ...] --out-dir DIR
+    python tools/analysis_tools/iou_vs_distance.py --from-json A.json [B.json ...] --out-dir DIR
 
 Each checkpoint is evaluated with ``tools/test.py`` and ``test_evaluator.distances`` set, so
 :class:`BEVIoUMetric` also reports ``<class>/iou_max_beyond<d>m``: the IoU over the BEV pixels

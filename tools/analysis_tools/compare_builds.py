@@ -12,7 +12,7 @@ benchmark inputs (both cases, every grid, both blends) and for random thin, tilt
 (float32 and float64, 3 samples), and every tensor must be equal bit for bit.
 
 Usage (from the repo root):
-    python tools/benchmarks/compare_builds.py ROOT_A ROOT_B [--rounds 2] [--channels 128]
+    python tools/analysis_tools/compare_builds.py ROOT_A ROOT_B [--rounds 2] [--channels 128]
         [--cases sharp,wide] [--grids 50,100,200] [--check-bits]
 """
 from __future__ import annotations
@@ -30,8 +30,12 @@ import json, sys, time, torch
 root, mode, arg = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 import importlib, os
 # The worker runs in ROOT (its working directory, which `python -c` puts first on sys.path):
-# what it imports is that checkout's, the benchmark's inputs included.
-br = importlib.import_module('tools.benchmarks.benchmark_rasterize')
+# what it imports is that checkout's, the benchmark's inputs included (tools/analysis_tools/,
+# or tools/benchmarks/ in checkouts from before the move).
+br = importlib.import_module(
+    'tools.analysis_tools.benchmark_rasterize'
+    if os.path.isfile('tools/analysis_tools/benchmark_rasterize.py')
+    else 'tools.benchmarks.benchmark_rasterize')
 # The op package of that checkout: gaussianlss_ops (its root's shim), or `ops` in checkouts from
 # before the rename (decided by the file, not by trying: an installed gaussianlss_ops would be
 # another checkout's).

@@ -1,1 +1,0 @@
-"""Benchmarks of the splatting op (``benchmark_rasterize``, ``compare_builds``)."""
