@@ -14,7 +14,7 @@ unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer
 
 Torch must be importable at build time, so install with
 ``pip install --no-build-isolation -e .`` into an environment that already has the pinned
-torch (``tools/bootstrap.sh`` does this).
+torch (``tools/misc/bootstrap.sh`` does this).
 """
 import glob
 import os

@@ -137,7 +137,7 @@ def depth_summary(runner) -> dict:
 
 def save_picture(runner, path: Path, calibration: dict | None = None) -> None:
     """One val sample: cameras (low-opacity regions tinted), predicted vs ground-truth vehicle
-    BEV, depth uncertainty and the splatted Gaussians (the drawing of tools/visualize.py), and
+    BEV, depth uncertainty and the splatted Gaussians (the drawing of tools/misc/visualize.py), and
     the split's depth calibration curve when given."""
     import cv2
 

@@ -1,4 +1,4 @@
-"""tools/check_env.py, the bootstrap's last step: locked versions installed, pip check clean
+"""tools/misc/check_env.py, the bootstrap's last step: locked versions installed, pip check clean
 less requirements/excludes.txt, and every locked distribution's top-level modules import."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-CHECK_ENV = REPO / 'tools' / 'check_env.py'
+CHECK_ENV = REPO / 'tools' / 'misc' / 'check_env.py'
 
 
 def _fake_dist(site: Path, name: str, version: str, module: str, body: str,
@@ -70,7 +70,7 @@ def test_missing_and_wrong_versions_are_reported_and_a_clean_lock_passes(tmp_pat
 
 
 def test_pip_check_accepts_only_the_excluded_missing_requirements():
-    from tools import check_env
+    from tools.misc import check_env
     out = ('mmdet3d 1.4.0 requires open3d, which is not installed.\n'
            'mmdet3d 1.4.0 requires trimesh, which is not installed.\n'
            'nuscenes-devkit 1.2.0 has requirement numpy<2, but you have numpy 2.0.0.\n')
@@ -83,7 +83,7 @@ def test_pip_check_accepts_only_the_excluded_missing_requirements():
 
 
 def test_the_repository_excludes_open3d_and_the_lock_has_no_open3d():
-    from tools import check_env
+    from tools.misc import check_env
     assert check_env.read_excludes(REPO / 'requirements' / 'excludes.txt') == {'open3d'}
     lock = REPO / 'requirements' / 'stack.lock.txt'
     pins = check_env.read_lock(lock)
@@ -92,7 +92,7 @@ def test_the_repository_excludes_open3d_and_the_lock_has_no_open3d():
 
 
 def test_allow_listed_modules_are_skipped(tmp_path, monkeypatch):
-    from tools import check_env
+    from tools.misc import check_env
     site = tmp_path / 'site'
     site.mkdir()
     _fake_dist(site, 'glss-fake-gpu', '1.0', 'glss_fake_gpu', "raise RuntimeError('no GPU')\n")

@@ -1,5 +1,5 @@
-"""tools/visualize.py and tools/browse_dataset.py on the tiny synthetic set, and the drawing
-functions they share (display flip, opacity tint, ellipses, box projection)."""
+"""tools/misc/visualize.py and tools/misc/browse_dataset.py on the tiny synthetic set, and the
+drawing functions they share (display flip, opacity tint, ellipses, box projection)."""
 from __future__ import annotations
 
 import importlib
@@ -73,10 +73,10 @@ def test_projected_box_lands_on_its_pixels():
 
 
 def test_visualize_writes_one_png_per_sample(tiny_cfg, random_checkpoint, tmp_path, capsys):
-    written = _tool('visualize').main([str(tiny_cfg), str(random_checkpoint), '--out-dir',
-                                       str(tmp_path), '--num-samples', '2', '--ellipses',
-                                       '--max-ellipses', '50', '--cfg-options',
-                                       'val_dataloader.dataset.indices=2'])
+    written = _tool('misc.visualize').main([str(tiny_cfg), str(random_checkpoint), '--out-dir',
+                                            str(tmp_path), '--num-samples', '2', '--ellipses',
+                                            '--max-ellipses', '50', '--cfg-options',
+                                            'val_dataloader.dataset.indices=2'])
     assert len(written) == 2 and len(set(written)) == 2
     for path in written:
         img = _read(path)
@@ -88,9 +88,9 @@ def test_visualize_writes_one_png_per_sample(tiny_cfg, random_checkpoint, tmp_pa
         green = (bottom[..., 1] > 80) & (bottom[..., 0] < 60) & (bottom[..., 2] < 60)
         assert green.sum() > 50
     # tinting every feature pixel (threshold 1.0) changes the camera panel
-    tinted = _tool('visualize').main([str(tiny_cfg), str(random_checkpoint), '--out-dir',
-                                      str(tmp_path / 'tint'), '--num-samples', '1',
-                                      '--tint-threshold', '1.0'])
+    tinted = _tool('misc.visualize').main([str(tiny_cfg), str(random_checkpoint), '--out-dir',
+                                           str(tmp_path / 'tint'), '--num-samples', '1',
+                                           '--tint-threshold', '1.0'])
     a, b = _read(written[0]), _read(tinted[0])
     cams_a, cams_b = a[20:100, :768].astype(int), b[20:100, :768].astype(int)
     assert np.abs(cams_a - cams_b).mean() > 10
@@ -99,10 +99,10 @@ def test_visualize_writes_one_png_per_sample(tiny_cfg, random_checkpoint, tmp_pa
 
 
 def test_browse_dataset_draws_targets_and_boxes(tiny_cfg, tmp_path):
-    written = _tool('browse_dataset').main([str(tiny_cfg), '--split', 'train',
-                                            '--indices', '0', '--out-dir', str(tmp_path),
-                                            '--cfg-options',
-                                            'train_dataloader.dataset.indices=3'])
+    written = _tool('misc.browse_dataset').main([str(tiny_cfg), '--split', 'train',
+                                                 '--indices', '0', '--out-dir', str(tmp_path),
+                                                 '--cfg-options',
+                                                 'train_dataloader.dataset.indices=3'])
     assert len(written) == 1
     img = _read(written[0])
     assert img.shape[1] > 3 * 256 and img.shape[0] > 2 * 96 and img.std() > 10
@@ -110,8 +110,8 @@ def test_browse_dataset_draws_targets_and_boxes(tiny_cfg, tmp_path):
     bev = img[20:, 3 * 256 + 4:]
     assert (bev.max(axis=-1) > 100).mean() > 0.005
     with pytest.raises(IndexError, match='outside'):
-        _tool('browse_dataset').main([str(tiny_cfg), '--indices', '99', '--out-dir',
-                                      str(tmp_path)])
+        _tool('misc.browse_dataset').main([str(tiny_cfg), '--indices', '99', '--out-dir',
+                                           str(tmp_path)])
 
 
 def test_quickstart_picture_uses_the_shared_drawing(tiny_cfg, random_checkpoint, tmp_path):

@@ -2,8 +2,8 @@
 
 - :mod:`.depth_uncertainty`: the depth distributions against LiDAR (targets, metrics, the
   model run that pairs them);
-- :mod:`.figures`: the pictures of a prediction and of a data sample (``tools/visualize.py``,
-  the quickstart's picture, ``tools/browse_dataset.py``);
+- :mod:`.figures`: the pictures of a prediction and of a data sample (``tools/misc/visualize.py``,
+  the quickstart's picture, ``tools/misc/browse_dataset.py``);
 - :mod:`.plots`: the line plots of the analysis tools (matplotlib).
 
 It registers nothing and holds nothing a config builds. The imports go one way: the tools

@@ -1,5 +1,5 @@
 r"""Pictures of a model's prediction for one sample, and of a data sample for the browser
-(``tools/visualize.py``, ``tools/quickstart.py``, ``tools/browse_dataset.py``).
+(``tools/misc/visualize.py``, ``tools/quickstart.py``, ``tools/misc/browse_dataset.py``).
 
 :func:`predict_for_visualization` runs a model's ``predict`` on a data batch and gathers, per
 sample, what the pictures need: the input images, the predicted and ground-truth BEV maps, and

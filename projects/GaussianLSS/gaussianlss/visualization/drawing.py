@@ -6,8 +6,8 @@ BEV pixel units ``(u, v)`` (``u`` along columns, ``v`` along rows) of an ``(H, W
 drawn at the display point ``(u s, (H - v) s)`` for a display scale ``s``; flipping the rows
 negates the covariance term ``\sigma_{uv}``.
 
-Nothing here needs a registry or a model: the functions take arrays, so ``tools/visualize.py``,
-``tools/browse_dataset.py`` and ``tools/quickstart.py`` draw the same panels.
+Nothing here needs a registry or a model: the functions take arrays, so ``tools/misc/visualize.py``,
+``tools/misc/browse_dataset.py`` and ``tools/quickstart.py`` draw the same panels.
 """
 from __future__ import annotations
 

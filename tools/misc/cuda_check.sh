@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # The GPU check, for a machine with a GPU, torch and nvcc (no network needed): builds ops/_C*.so
 # with the CUDA kernels in place, runs the op tests (CPU against CUDA, gradcheck on CUDA), the
-# direct CUDA-vs-CPU comparison of tools/cuda_check.py, the op benchmark when
+# direct CUDA-vs-CPU comparison of tools/misc/cuda_check.py, the op benchmark when
 # tools/analysis_tools/benchmark_rasterize.py exists, and, when mmcv / mmdet / mmdet3d import,
 # the model benchmark (tools/analysis_tools/benchmark.py: GaussianLSS vs the LSS baseline, random
 # inputs with the nuScenes cameras, on CUDA). Without them the model step is skipped with a line in
 # summary.txt; the op steps need only torch.
 #
-#   bash tools/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
+#   bash tools/misc/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
 #
 # Writes into OUT_DIR: env.txt, build.log, pytest.log, compare.txt, time.txt, benchmark.txt
 # (the op and model benchmark logs), benchmark.md (their tables), summary.txt (8 files, what
@@ -16,7 +16,7 @@
 # GPU's), MAX_JOBS, MODEL_CONFIGS (the two configs compared; default the 224x480 vehicle
 # GaussianLSS and LSS configs), MODEL_BATCH (default 1), MODEL_ITERS (default 30).
 set -uo pipefail
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 OUT_DIR="${1:-${OUT:-$ROOT/work_dirs/cuda_check}}"
 PY="${PYTHON:-python3}"
 mkdir -p "$OUT_DIR"
@@ -37,7 +37,7 @@ step() {  # name log command...: runs command, output to the console and to log
   return "$rc"
 }
 
-step env env.txt "$PY" tools/cuda_check.py env || exit 1
+step env env.txt "$PY" tools/misc/cuda_check.py env || exit 1
 if [[ -z "${TORCH_CUDA_ARCH_LIST:-}" ]]; then
   TORCH_CUDA_ARCH_LIST="$("$PY" -c 'import torch; print("%d.%d" % torch.cuda.get_device_capability())')"
   export TORCH_CUDA_ARCH_LIST
@@ -51,8 +51,8 @@ step build build.log env FORCE_CUDA=1 "$PY" setup.py build_ext --inplace || {
   exit 1
 }
 step pytest pytest.log "$PY" -m pytest tests/ops -q -rfEs -p no:cacheprovider
-step compare compare.txt "$PY" tools/cuda_check.py compare
-step time time.txt "$PY" tools/cuda_check.py time
+step compare compare.txt "$PY" tools/misc/cuda_check.py compare
+step time time.txt "$PY" tools/misc/cuda_check.py time
 if [[ -f tools/analysis_tools/benchmark_rasterize.py ]]; then
   step benchmark benchmark.txt "$PY" tools/analysis_tools/benchmark_rasterize.py --device cuda \
     --out "$OUT_DIR/benchmark.md"

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/browse_dataset.py CONFIG [--split train|val|test] [--num-samples N |
+    python tools/misc/browse_dataset.py CONFIG [--split train|val|test] [--num-samples N |
         --indices I ...] [--out-dir DIR] [--data-root DIR] [--cfg-options ...]
 
 Runs the split's pipeline (with its augmentation: the train split shows augmented samples)

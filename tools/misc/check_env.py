@@ -1,8 +1,8 @@
-"""Check that the environment tools/bootstrap.sh installed is whole, not only self-consistent.
+"""Check that the environment tools/misc/bootstrap.sh installed is whole, not only self-consistent.
 
 Usage::
 
-    .venv/bin/python tools/check_env.py [--lock requirements/stack.lock.txt]
+    .venv/bin/python tools/misc/check_env.py [--lock requirements/stack.lock.txt]
         [--excludes requirements/excludes.txt] [--no-pip-check]
 
 Three checks, each failure one line that names the distribution (and module) and the error:
@@ -32,7 +32,7 @@ import sys
 import warnings
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # Top-level modules of locked distributions that are not imported, with the reason. A module
 # belongs here only when importing it legitimately needs something the stack does not provide

@@ -1,4 +1,4 @@
-"""GPU-side checks of the CUDA Gaussian BEV splatting kernels (run by tools/cuda_check.sh).
+"""GPU-side checks of the CUDA Gaussian BEV splatting kernels (run by tools/misc/cuda_check.sh).
 
 Independent of the test suite: it calls the dispatcher ops directly, so it needs only torch and
 the built ``ops/_C*.so`` (no mmcv / mmdet3d, no ``gaussianlss_ops`` Python wrapper).
@@ -10,7 +10,7 @@ Sub-commands (each prints a plain-text table to stdout):
              CUDA; forward determinism; the empty-input and bad-batch-id paths.
     time     forward and backward wall time on CUDA for a few BEV-sized problems.
 
-Usage: python tools/cuda_check.py {env,compare,time} [--device cuda]
+Usage: python tools/misc/cuda_check.py {env,compare,time} [--device cuda]
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from typing import Callable
 
 import torch
 
-ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 OPS = ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward')
 
 

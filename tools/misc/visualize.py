@@ -2,7 +2,7 @@
 
 Usage::
 
-    python tools/visualize.py CONFIG CHECKPOINT [--out-dir DIR] [--split test|val|train]
+    python tools/misc/visualize.py CONFIG CHECKPOINT [--out-dir DIR] [--split test|val|train]
         [--num-samples N | --indices I ...] [--batch-size B] [--ellipses] [--max-ellipses K]
         [--tint-threshold T] [--data-root DIR] [--device cpu|cuda] [--cfg-options ...]
 

@@ -2,11 +2,11 @@
 # Creates (or reuses) the project's environment in .venv/ with the pinned stack of
 # requirements/stack.lock.txt, builds mmcv 2.1.0 from source with its CPU ops, and installs
 # this repository in editable mode, which compiles the ops/ extension. It ends with
-# tools/check_env.py: every locked package at its version, `pip check` clean (less what
+# tools/misc/check_env.py: every locked package at its version, `pip check` clean (less what
 # requirements/excludes.txt leaves out on purpose) and every locked package importing.
 #
-#   bash tools/bootstrap.sh          # idempotent: a second run checks two stamps and exits
-#   bash tools/bootstrap.sh --check  # only says whether that second run would do nothing
+#   bash tools/misc/bootstrap.sh          # idempotent: a second run checks two stamps and exits
+#   bash tools/misc/bootstrap.sh --check  # only says whether that second run would do nothing
 #                                    # (exit 0) or would install or build (exit 1)
 #
 # Environment variables:
@@ -22,7 +22,7 @@
 # is set up in about a minute.
 set -euo pipefail
 
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 VENV="${GLSS_VENV:-$ROOT/.venv}"
 LOCK="$ROOT/requirements/stack.lock.txt"
 EXCLUDES="$ROOT/requirements/excludes.txt"   # what the lock leaves out on purpose (open3d), and why
@@ -39,7 +39,7 @@ die() {
 }
 
 hash_files() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
-env_key() { hash_files "$LOCK" "$EXCLUDES" "$ROOT/tools/bootstrap.sh" "$ROOT/tools/check_env.py"; }
+env_key() { hash_files "$LOCK" "$EXCLUDES" "$ROOT/tools/misc/bootstrap.sh" "$ROOT/tools/misc/check_env.py"; }
 ops_key() {
   # The extension depends on its sources, the build script and the compile mode.
   (cd "$ROOT" && find ops/csrc -type f | LC_ALL=C sort | xargs cat setup.py; \
@@ -158,8 +158,8 @@ fi
 # the install maps that package name onto the ops/ folder.)
 
 # -- the environment must be whole: locked versions, pip check, every locked module imports ------
-say "checking the environment (tools/check_env.py: versions, pip check, imports)"
-"$VENV/bin/python" "$ROOT/tools/check_env.py" --lock "$LOCK" --excludes "$EXCLUDES" \
+say "checking the environment (tools/misc/check_env.py: versions, pip check, imports)"
+"$VENV/bin/python" "$ROOT/tools/misc/check_env.py" --lock "$LOCK" --excludes "$EXCLUDES" \
   || die "the environment is incomplete (the lines above name each package and its error)" \
     "A package that installed but does not import usually lacks a system library: install it" \
     "(the error names the .so file) or, if the package is not needed, add it to" \

@@ -24,7 +24,7 @@
 #   COMPILE_JOBS      parallel nvcc jobs (default: nproc)
 set -euo pipefail
 
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PREFIX="${NVCC_PREFIX:-$ROOT/.cache/nvcc}"
 ARCHS="${CUDA_CHECK_ARCHS:-75 80 90}"
 EXTRA_FLAGS="${NVCC_EXTRA_FLAGS:-}"
