@@ -1,0 +1,1 @@
+"""Model converters: the authors' checkpoints onto this repository's configs."""
