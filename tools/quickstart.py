@@ -4,15 +4,16 @@ Usage (``bash tools/quickstart.sh`` sets up the environment and runs this)::
 
     python tools/quickstart.py [--data-root data/nuscenes_synthetic] [--work-dir
         work_dirs/quickstart] [--view-transform GaussianLSSTransform|LSSBaselineTransform]
-        [--epochs N] [--image-size W H] [--threads N] [--cfg-options key=value ...]
+        [--task vehicle|pedestrian|map|all_classes] [--epochs N] [--image-size W H]
+        [--threads N] [--cfg-options key=value ...]
 
 Steps, each printed as it runs:
 
 1. generate the synthetic dataset (``default`` preset: 10 v1.0-mini scenes x 20 keyframes)
    into ``--data-root`` unless ``v1.0-mini/`` is already there;
 2. write the info files with ``tools/create_data.py`` unless they exist;
-3. train ``configs/quickstart/gaussianlss_quickstart_cpu.py`` (or the LSS baseline) on the
-   mini_train scenes;
+3. train ``configs/quickstart/gaussianlss_quickstart_cpu.py`` (or the LSS baseline; or the
+   pedestrian, map or all-classes quickstart with ``--task``) on the mini_train scenes;
 4. evaluate on the held-out mini_val scenes (``BEVIoUMetric``);
 5. compare the depth distributions with the LiDAR of the same scenes
    (``tools/analysis/depth_uncertainty.py``'s metrics: AbsRel, coverage of mean +- 1 sigma,
@@ -41,6 +42,14 @@ CONFIGS = {
     'GaussianLSSTransform': REPO_ROOT / 'configs/quickstart/gaussianlss_quickstart_cpu.py',
     'LSSBaselineTransform': REPO_ROOT / 'configs/quickstart/lss_quickstart_cpu.py',
 }
+# --task: the GaussianLSS config of each task; the LSS baseline swaps in its view transformer
+# (the vehicle configs of the two differ only there, tests/configs/test_configs.py)
+TASKS = {
+    'vehicle': CONFIGS['GaussianLSSTransform'],
+    'pedestrian': REPO_ROOT / 'configs/quickstart/gaussianlss_pedestrian_quickstart_cpu.py',
+    'map': REPO_ROOT / 'configs/quickstart/gaussianlss_map_quickstart_cpu.py',
+    'all_classes': REPO_ROOT / 'configs/quickstart/gaussianlss_all_classes_quickstart_cpu.py',
+}
 
 
 def log(msg: str) -> None:
@@ -56,6 +65,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument('--work-dir', default='work_dirs/quickstart', help='output folder')
     p.add_argument('--view-transform', default='GaussianLSSTransform', choices=sorted(CONFIGS),
                    help='GaussianLSS or the LSS baseline')
+    p.add_argument('--task', default='vehicle', choices=list(TASKS),
+                   help='vehicle (default), pedestrian or map segmentation, or one model for '
+                        'all of them (all_classes)')
     p.add_argument('--preset', default='default', choices=['tiny', 'default'],
                    help='synthetic dataset preset when generating')
     p.add_argument('--image-size', type=int, nargs=2, default=None, metavar=('W', 'H'),
@@ -96,9 +108,20 @@ def prepare_data(root: Path, preset: str, image_size, seed: int) -> dict:
     return times
 
 
+def config_path(view_transform: str, task: str = 'vehicle') -> Path:
+    return CONFIGS[view_transform] if task == 'vehicle' else TASKS[task]
+
+
 def build_cfg(args: argparse.Namespace, root: Path, work_dir: Path):
-    return load_cfg(CONFIGS[args.view_transform], root, work_dir, seed=args.seed,
-                    epochs=args.epochs, cfg_options=args.cfg_options)
+    cfg = load_cfg(config_path(args.view_transform, args.task), root, work_dir, seed=args.seed,
+                   epochs=args.epochs)
+    if args.task != 'vehicle' and args.view_transform != 'GaussianLSSTransform':
+        from mmengine.config import Config
+        cfg.model.view_transform = Config.fromfile(
+            str(CONFIGS[args.view_transform])).model.view_transform
+    if args.cfg_options:
+        cfg.merge_from_dict(args.cfg_options)
+    return cfg
 
 
 def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: int | None = None,
@@ -169,7 +192,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = build_cfg(args, root, work_dir)
     cfg.dump(str(work_dir / 'config.py'))
     log(f'training {args.view_transform} for {cfg.train_cfg.max_epochs} epochs '
-        f'(config {CONFIGS[args.view_transform].relative_to(REPO_ROOT)}) ...')
+        f'(config {config_path(args.view_transform, args.task).relative_to(REPO_ROOT)}) ...')
     t = time.perf_counter()
     runner = Runner.from_cfg(cfg)
     runner.train()
@@ -188,7 +211,7 @@ def main(argv: list[str] | None = None) -> dict:
     log('drawing the picture ...')
     save_picture(runner, work_dir / 'quickstart.png', depth['calibration_curve'])
     times['total_s'] = time.perf_counter() - t0
-    results = dict(view_transform=args.view_transform, metrics=metrics,
+    results = dict(view_transform=args.view_transform, task=args.task, metrics=metrics,
                    depth_uncertainty=depth, times=times, checkpoint=str(ckpts[-1]),
                    epochs=cfg.train_cfg.max_epochs,
                    batch_size=cfg.train_dataloader.batch_size,
@@ -196,9 +219,9 @@ def main(argv: list[str] | None = None) -> dict:
                    load_average=os.getloadavg(), cpu_count=os.cpu_count(),
                    torch_threads=torch.get_num_threads())
     (work_dir / 'results.json').write_text(json.dumps(results, indent=2))
-    key = 'vehicle/iou_max'
-    log(f'{key} = {metrics.get(key, float("nan")):.4f}, vehicle/iou@0.50 = '
-        f'{metrics.get("vehicle/iou@0.50", float("nan")):.4f}; depth vs LiDAR: AbsRel '
+    ious = ', '.join(f'{c}/iou_max = {metrics[f"{c}/iou_max"]:.4f}'
+                     for c in cfg.test_evaluator.classes if f'{c}/iou_max' in metrics)
+    log(f'{ious}; depth vs LiDAR: AbsRel '
         f'{depth["abs_rel"]:.3f}, coverage at 1 sigma {100 * depth["coverage_k1"]:.1f} % '
         f'(Gaussian 68.3 %), AUSE {depth["ause"]:.3f}; total '
         f'{times["total_s"] / 60:.1f} min; outputs in {work_dir} (checkpoint '

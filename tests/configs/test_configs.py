@@ -605,3 +605,39 @@ def test_bevformer_quickstart_head_is_the_query_head_shrunk():
     assert paths == {'in_channels', 'num_query', 'embed_dims', 'num_layers', 'num_heads',
                      'feedforward_channels', 'dropout'}
     assert full['train_cfg'] == cpu['train_cfg']
+
+
+def test_all_classes_configs_join_the_single_task_heads():
+    """The all-classes configs: the vehicle and pedestrian groups and the map config's four
+    layers in one head over one lifting and decoder; pedestrians filtered by visibility (>= 2)
+    in the losses and the metric, vehicles not; the rest of each model is its single-task
+    config's."""
+    for leaf, vehicle, mapping, pedestrian in (
+            ('gaussianlss/gaussianlss_effb4_224x480_all_classes.py',
+             'gaussianlss/gaussianlss_effb4_224x480_vehicle.py',
+             'gaussianlss/gaussianlss_effb4_224x480_map.py',
+             'gaussianlss/gaussianlss_effb4_224x480_pedestrian.py'),
+            ('quickstart/gaussianlss_all_classes_quickstart_cpu.py',
+             'quickstart/gaussianlss_quickstart_cpu.py',
+             'quickstart/gaussianlss_map_quickstart_cpu.py',
+             'quickstart/gaussianlss_pedestrian_quickstart_cpu.py')):
+        a, v, m, p = (_dict(x) for x in (leaf, vehicle, mapping, pedestrian))
+        head = a['model']['bev_head']
+        assert head['groups'] == ('vehicle', 'pedestrian'), leaf
+        assert head['map_layers'] == m['model']['bev_head']['map_layers'] == (
+            'drivable_area', 'ped_crossing', 'walkway', 'divider')
+        assert head['min_visibility'] == {'pedestrian': 2}
+        assert p['model']['bev_head']['min_visibility'] == 2
+        for key in ('loss_seg', 'loss_center', 'loss_offset', 'seg_prior'):
+            assert head[key] == v['model']['bev_head'][key], (leaf, key)
+        assert head['loss_map'] == m['model']['bev_head']['loss_map'], leaf
+        for key in v['model']:
+            if key != 'bev_head':
+                assert a['model'][key] == v['model'][key], (leaf, key)
+        for split in ('train_dataloader', 'test_dataloader'):
+            assert a[split] == m[split], (leaf, split)
+        for ev in (a['val_evaluator'], a['test_evaluator']):
+            assert ev['classes'] == ['vehicle', 'pedestrian', *head['map_layers']]
+            assert ev['min_visibility'] == {'pedestrian': 2}
+        assert a['optim_wrapper'] == v['optim_wrapper'] and \
+            a['param_scheduler'] == v['param_scheduler']

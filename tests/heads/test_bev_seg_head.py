@@ -153,3 +153,47 @@ def test_per_layer_map_towers_with_groups_and_checks():
         assert abs(float(head.heads[f'map__{m}'][-1].bias)) < 1.0
     with pytest.raises(ValueError, match='map_towers'):
         _head(map_layers=_LAYERS, map_towers='separate')
+
+
+def _two_group_sample(seg, vis):
+    """One 3 x 4 sample with the groups ('vehicle', 'pedestrian') sharing one object mask."""
+    from mmdet3d.structures import Det3DDataSample
+
+    h, w = seg.shape
+    s = Det3DDataSample()
+    s.set_metainfo(dict(bev_target_groups=['vehicle', 'pedestrian']))
+    s.gt_bev = PixelData(seg=torch.stack([seg, seg]).float(), center=torch.zeros(2, h, w),
+                         offset=torch.zeros(4, h, w), visibility=torch.stack([vis, vis]).long())
+    return s
+
+
+def test_min_visibility_per_group_filters_only_the_named_group():
+    """min_visibility={'pedestrian': 2}: the pedestrian losses ignore the pixels of a
+    visibility-1 object and the vehicle losses keep them, exactly as a head with
+    min_visibility=2 and one with 0 do for each group."""
+    seg = torch.zeros(3, 4)
+    seg[0, :2] = 1  # token 3: counts everywhere
+    seg[2, 1:] = 1  # token 1: ignored where filtered
+    vis = (seg * torch.tensor([3, 0, 1])[:, None]).long()
+    sample = _two_group_sample(seg, vis)
+    g = torch.Generator().manual_seed(1)
+    preds = {f'{grp}/{t}': torch.randn(1, 2 if t == 'offset' else 1, 3, 4, generator=g)
+             for grp in ('vehicle', 'pedestrian') for t in ('seg', 'center', 'offset')}
+    groups = ('vehicle', 'pedestrian')
+    mixed = _head(groups=groups, min_visibility={'pedestrian': 2}).loss(preds, [sample])
+    none = _head(groups=groups, min_visibility=0).loss(preds, [sample])
+    both = _head(groups=groups, min_visibility=2).loss(preds, [sample])
+    for task in ('seg', 'center', 'offset'):
+        key_v, key_p = f'loss_vehicle_{task}', f'loss_pedestrian_{task}'
+        assert float(mixed[key_v]) == pytest.approx(float(none[key_v]), rel=1e-6)
+        assert float(mixed[key_p]) == pytest.approx(float(both[key_p]), rel=1e-6)
+        assert float(both[key_p]) != pytest.approx(float(none[key_p]), rel=1e-3)
+
+
+def test_min_visibility_is_checked():
+    with pytest.raises(ValueError, match="min_visibility names group 'pedestrians'"):
+        _head(groups=('vehicle', 'pedestrian'), min_visibility={'pedestrians': 2})
+    with pytest.raises(ValueError, match=r"min_visibility\['pedestrian'\] must be an int 0..4"):
+        _head(groups=('vehicle', 'pedestrian'), min_visibility={'pedestrian': 5})
+    with pytest.raises(ValueError, match='must be an int 0..4'):
+        _head(min_visibility=True)

@@ -66,3 +66,21 @@ def test_distance_and_errors():
         BEVIoUMetric().process(None, [dict(gt_bev={})])
     with pytest.raises(ValueError, match='no class'):
         BEVIoUMetric().compute_metrics([])
+
+
+def test_visibility_filtering_per_group():
+    """min_visibility={'pedestrian': 2}: the pedestrian IoU is the filtered one, the vehicle
+    IoU the unfiltered one, from the same maps; a key naming no evaluated class is an error."""
+    prob = torch.tensor([[0.9, 0.1, 0.8, 0.9]])
+    gt = torch.tensor([[1.0, 1, 0, 1]])
+    vis = torch.tensor([[3, 1, 0, 1]])
+    sample = dict(pred_bev=dict(seg=torch.stack([prob, prob]), groups=['vehicle', 'pedestrian'],
+                                map_layers=[]),
+                  gt_bev=dict(seg=torch.stack([gt, gt]), visibility=torch.stack([vis, vis])),
+                  bev_target_groups=['vehicle', 'pedestrian'], bev_map_layers=[])
+    out = _run(BEVIoUMetric(classes=['vehicle', 'pedestrian'],
+                            min_visibility={'pedestrian': 2}), [sample])
+    assert out['vehicle/iou@0.50'] == pytest.approx(2 / 4)
+    assert out['pedestrian/iou@0.50'] == pytest.approx(1 / 2)
+    with pytest.raises(ValueError, match="min_visibility names group 'bus'"):
+        BEVIoUMetric(classes=['vehicle'], min_visibility={'bus': 2})

@@ -26,6 +26,8 @@ from mmdet3d.registry import METRICS
 from mmengine.evaluator import BaseMetric
 from mmengine.logging import MMLogger
 
+from ..losses import check_min_visibility, min_visibility_for, visibility_valid_mask
+
 __all__ = ['BEVIoUMetric', 'bev_confusion_counts']
 
 
@@ -85,7 +87,8 @@ class BEVIoUMetric(BaseMetric):
         classes: class names to evaluate (groups and/or map layers); None = all predicted.
         thresholds: the thresholds of the max (official: 0.40, 0.45, 0.50).
         fixed_threshold: threshold reported on its own (added to ``thresholds`` if absent).
-        min_visibility: 0 = no filtering; 2 = GaussianLSS "visibility filtering".
+        min_visibility: 0 = no filtering; 2 = GaussianLSS "visibility filtering"; a dict
+            ``{group: int}`` filters each object group by its own token (others: 0).
         distances: minimum distances from the ego in metres for the extra distance IoUs.
         collect_device: 'cpu' or 'gpu' for collecting results across ranks.
         prefix: prefix of the keys (None: the keys above as they are).
@@ -95,7 +98,8 @@ class BEVIoUMetric(BaseMetric):
 
     def __init__(self, classes: Sequence[str] | None = None,
                  thresholds: Sequence[float] = (0.40, 0.45, 0.50),
-                 fixed_threshold: float = 0.5, min_visibility: int = 0,
+                 fixed_threshold: float = 0.5,
+                 min_visibility: int | dict[str, int] = 0,
                  distances: Sequence[float] = (), collect_device: str = 'cpu',
                  prefix: str | None = None) -> None:
         super().__init__(collect_device=collect_device, prefix=prefix)
@@ -108,9 +112,7 @@ class BEVIoUMetric(BaseMetric):
             raise ValueError('BEVIoUMetric: thresholds must not be empty')
         self.thresholds = tuple(thr)
         self.fixed_threshold = round(float(fixed_threshold), 6)
-        if not 0 <= int(min_visibility) <= 4:
-            raise ValueError(f'BEVIoUMetric: min_visibility must be 0..4, got {min_visibility}')
-        self.min_visibility = int(min_visibility)
+        self.min_visibility = check_min_visibility(min_visibility, 'BEVIoUMetric', classes)
         self.distances = tuple(float(d) for d in distances)
         if any(d < 0 for d in self.distances):
             raise ValueError(f'BEVIoUMetric: distances must be >= 0 m, got {self.distances}')
@@ -170,12 +172,13 @@ class BEVIoUMetric(BaseMetric):
                 prob = torch.as_tensor(prob)
                 target = torch.as_tensor(target).to(prob.device)
                 valid = torch.ones_like(target, dtype=torch.bool)
-                if self.min_visibility > 1 and is_object:
+                min_vis = min_visibility_for(self.min_visibility, name) if is_object else 0
+                if min_vis > 1:
                     if vis is None:
                         raise KeyError('BEVIoUMetric: min_visibility > 1 needs '
                                        'gt_bev.visibility')
                     vis = torch.as_tensor(vis).to(prob.device)
-                    valid = ~((vis > 0) & (vis < self.min_visibility))
+                    valid = visibility_valid_mask(vis, min_vis)
                 masks = [valid] + [valid & m for m in
                                    self._distance_masks(sample, tuple(prob.shape), prob.device)]
                 counts[name] = np.stack([bev_confusion_counts(prob, target, m, self.thresholds)

@@ -17,7 +17,8 @@ run), built like the group towers, with the output ``'map/{m}'`` (B, 1, H, W) in
 Ground-truth channels are found by name in each sample's ``bev_target_groups`` /
 ``bev_map_layers`` (so a head may predict a subset of the packed targets). With
 ``min_visibility`` >= 2 the pixels of objects whose nuScenes visibility token is lower are
-ignored by the group's three losses (:func:`..losses.visibility_valid_mask`).
+ignored by the group's three losses (:func:`..losses.visibility_valid_mask`); a dict gives each
+group its own token (an all-classes model: vehicles unfiltered, pedestrians at 2).
 
 The offset L1 is a masked mean over the pixels of ``offset_region``: with ``'all'`` (the
 official loss) every pixel the visibility mask keeps, where the target is 0 outside the objects,
@@ -41,7 +42,7 @@ from mmengine.model import BaseModule
 from mmengine.structures import PixelData
 from torch import Tensor, nn
 
-from ..losses import visibility_valid_mask
+from ..losses import check_min_visibility, min_visibility_for, visibility_valid_mask
 from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
 
 __all__ = ['GaussianLSSBEVSegHead', 'OFFSET_REGIONS', 'MAP_TOWERS']
@@ -81,7 +82,8 @@ class GaussianLSSBEVSegHead(BaseModule):
         with_center: build the centerness head of each group.
         with_offset: build the offset head of each group.
         head_channels: width of each tower's 3x3 conv (default ``in_channels``).
-        min_visibility: visibility filtering of the object losses (0: off; 2: GaussianLSS).
+        min_visibility: visibility filtering of the object losses (0: off; 2: GaussianLSS),
+            one int for every group or a dict ``{group: int}`` (groups left out: 0).
         offset_region: pixels of the offset loss, ``'all'`` (every pixel the visibility mask
             keeps, as the official loss; default) or ``'objects'`` (object pixels only).
         seg_prior: initial foreground probability of the group segmentation/centerness
@@ -103,7 +105,8 @@ class GaussianLSSBEVSegHead(BaseModule):
                  map_layers: Sequence[str] = (), map_towers: str = 'shared',
                  with_seg: bool = True,
                  with_center: bool = True, with_offset: bool = True,
-                 head_channels: int | None = None, min_visibility: int = 0,
+                 head_channels: int | None = None,
+                 min_visibility: int | dict[str, int] = 0,
                  offset_region: str = 'all',
                  seg_prior: float | None = 0.01,
                  loss_seg: dict = dict(type='GaussianLSSFocalLoss', loss_weight=1.0),
@@ -125,9 +128,8 @@ class GaussianLSSBEVSegHead(BaseModule):
                 len(set(self.map_layers)) != len(self.map_layers):
             raise ValueError(f'GaussianLSSBEVSegHead: duplicate names in groups {self.groups} '
                              f'or map_layers {self.map_layers}')
-        if not 0 <= int(min_visibility) <= 4:
-            raise ValueError(f'min_visibility must be 0..4, got {min_visibility}')
-        self.min_visibility = int(min_visibility)
+        self.min_visibility = check_min_visibility(min_visibility, 'GaussianLSSBEVSegHead',
+                                                   self.groups)
         if offset_region not in OFFSET_REGIONS:
             raise ValueError(f'offset_region must be one of {OFFSET_REGIONS}, '
                              f'got {offset_region!r}')
@@ -207,7 +209,7 @@ class GaussianLSSBEVSegHead(BaseModule):
                 tg.setdefault('center', []).append(gt.center[idx])
                 off = gt.offset.reshape(len(names), 2, *gt.offset.shape[-2:])
                 tg.setdefault('offset', []).append(off[idx])
-                if self.min_visibility > 1:
+                if any(min_visibility_for(self.min_visibility, g) > 1 for g in self.groups):
                     if 'visibility' not in gt:
                         raise KeyError('GaussianLSSBEVSegHead: min_visibility needs '
                                        'gt_bev.visibility')
@@ -237,8 +239,9 @@ class GaussianLSSBEVSegHead(BaseModule):
         t = self._targets(data_samples, any_pred.shape[-2:], any_pred.device)
         losses = {}
         for i, g in enumerate(self.groups):
-            if self.min_visibility > 1:
-                valid = visibility_valid_mask(t['visibility'][:, i:i + 1], self.min_visibility)
+            min_vis = min_visibility_for(self.min_visibility, g)
+            if min_vis > 1:
+                valid = visibility_valid_mask(t['visibility'][:, i:i + 1], min_vis)
             else:
                 valid = None
             seg_t = t['seg'][:, i:i + 1].float()

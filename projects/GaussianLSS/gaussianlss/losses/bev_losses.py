@@ -13,6 +13,9 @@ restricted to the object pixels).
 """
 from __future__ import annotations
 
+from typing import Mapping, Sequence
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from mmdet3d.registry import MODELS
@@ -20,7 +23,8 @@ from torch import Tensor, nn
 from torchvision.ops import sigmoid_focal_loss
 
 __all__ = ['GaussianLSSFocalLoss', 'GaussianLSSCenternessLoss', 'GaussianLSSOffsetLoss',
-           'visibility_valid_mask', 'masked_mean']
+           'visibility_valid_mask', 'check_min_visibility', 'min_visibility_for',
+           'masked_mean']
 
 
 def visibility_valid_mask(visibility: Tensor, min_visibility: int) -> Tensor:
@@ -40,6 +44,43 @@ def visibility_valid_mask(visibility: Tensor, min_visibility: int) -> Tensor:
     if min_visibility <= 1:
         return torch.ones_like(visibility, dtype=torch.bool)
     return ~((visibility > 0) & (visibility < min_visibility))
+
+
+def check_min_visibility(spec: int | Mapping[str, int], owner: str,
+                         groups: Sequence[str] | None = None) -> int | dict[str, int]:
+    """A validated ``min_visibility``: one token for every object group, or a dict
+    ``{group: token}`` (groups it leaves out: 0, no filtering), as a model that predicts
+    vehicles without and pedestrians with visibility filtering needs.
+
+    Args:
+        spec: int 0..4, or a mapping from group name to int 0..4.
+        owner: the class whose argument it is, for the error message.
+        groups: the groups the owner predicts; a key outside them is an error (a typo would
+            otherwise switch the filtering off without a word). None: not checked.
+    """
+    if isinstance(spec, Mapping):
+        out = {}
+        for name, value in spec.items():
+            if groups is not None and name not in groups:
+                raise ValueError(f'{owner}: min_visibility names group {name!r}, which is not '
+                                 f'among the groups {tuple(groups)}')
+            out[str(name)] = _check_token(value, f'{owner}: min_visibility[{name!r}]')
+        return out
+    return _check_token(spec, f'{owner}: min_visibility')
+
+
+def _check_token(value, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            or not 0 <= int(value) <= 4:
+        raise ValueError(f'{what} must be an int 0..4, got {value!r}')
+    return int(value)
+
+
+def min_visibility_for(spec: int | Mapping[str, int], group: str) -> int:
+    """The token of ``group`` under a :func:`check_min_visibility` result."""
+    if isinstance(spec, Mapping):
+        return int(spec.get(group, 0))
+    return int(spec)
 
 
 def masked_mean(loss: Tensor, weight: Tensor | None, eps: float = 1e-6) -> Tensor:

@@ -97,11 +97,10 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     out = []
     imgs = data['inputs']['imgs']
     for b, s in enumerate(samples):
-        if 'pred_bev' not in s or not hasattr(s.pred_bev, 'seg'):
-            raise TypeError(f'{type(model).__name__}.predict gave no pred_bev.seg: the '
+        if 'pred_bev' not in s or not (hasattr(s.pred_bev, 'seg') or hasattr(s.pred_bev, 'map')):
+            raise TypeError(f'{type(model).__name__}.predict gave no pred_bev.seg or .map: the '
                             'prediction pictures need a BEV segmentation model')
-        groups = list(s.pred_bev.groups) if hasattr(s.pred_bev, 'groups') else []
-        gt = _gt_of_groups(s, groups)
+        groups, pred, gt = _panels_of(s)
         g = None
         if gauss is not None:
             sel = gauss['batch_ids'] == b
@@ -109,7 +108,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
                      opacity=gauss['opacity'][sel], grid=gauss['grid'])
         out.append(dict(
             cams=denormalize_images(imgs[b].float().cpu().numpy(), *norm, rgb=rgb),
-            pred=s.pred_bev.seg.cpu().numpy(), gt=gt, groups=groups,
+            pred=pred, gt=gt, groups=groups,
             opacity=None if aux is None or aux.opacity is None else
             aux.opacity[b].float().cpu().numpy(),
             opacity_threshold=getattr(vt, 'opacity_threshold', None),
@@ -117,6 +116,30 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
             depth_std=None if depth_std is None else depth_std[b],
             gaussians=g, metainfo=s.metainfo, sample=s))
     return out
+
+
+def _panels_of(sample: Any) -> tuple[list[str], np.ndarray, np.ndarray | None]:
+    """Names, (K, H, W) predictions and ground truth of a sample's object groups followed by
+    its map layers (ground truth None when the sample has none for one of them)."""
+    names, preds, gts = [], [], []
+    pred_bev = sample.pred_bev
+    if hasattr(pred_bev, 'seg'):
+        groups = list(getattr(pred_bev, 'groups', [])) or \
+            [f'group{i}' for i in range(len(pred_bev.seg))]
+        names += groups
+        preds.append(pred_bev.seg.detach().cpu().numpy())
+        gts.append(_gt_of_groups(sample, groups))
+    if hasattr(pred_bev, 'map'):
+        layers = list(getattr(pred_bev, 'map_layers', []))
+        names += layers
+        preds.append(pred_bev.map.detach().cpu().numpy())
+        gt_layers = list(sample.metainfo.get('bev_map_layers', []))
+        gt_map = sample.gt_bev.map.cpu().numpy() if 'gt_bev' in sample and \
+            hasattr(sample.gt_bev, 'map') else None
+        gts.append(None if gt_map is None or any(m not in gt_layers for m in layers) else
+                   gt_map[[gt_layers.index(m) for m in layers]])
+    gt = None if any(g is None for g in gts) else np.concatenate(gts)
+    return names, np.concatenate(preds), gt
 
 
 def _gt_of_groups(sample: Any, groups: Sequence[str]) -> np.ndarray | None:
@@ -339,10 +362,11 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
     from ..datasets.geometry import box_bev_corners, project_points
 
     has_det = 'pred_instances_3d' in sample
-    has_seg = 'pred_bev' in sample and hasattr(sample.pred_bev, 'seg')
+    has_seg = 'pred_bev' in sample and (hasattr(sample.pred_bev, 'seg') or
+                                        hasattr(sample.pred_bev, 'map'))
     if not (has_det or has_seg):
         raise TypeError('result_figure: the data sample has neither pred_instances_3d nor '
-                        'pred_bev.seg (is it an output of the model\'s test_step?)')
+                        'pred_bev.seg / .map (is it an output of the model\'s test_step?)')
     arr = imgs.detach().cpu().numpy() if hasattr(imgs, 'detach') else np.asarray(imgs)
     cams = denormalize_images(arr, None, None, rgb=False)
     panels = []
@@ -381,11 +405,7 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
         cam_grid = tile_images(cams, cam_cols)
         size = bev_size or cam_grid.shape[0]
     if has_seg:
-        groups = list(getattr(sample.pred_bev, 'groups', []))
-        pred_seg = sample.pred_bev.seg.detach().cpu().numpy()
-        if not groups:
-            groups = [f'group{i}' for i in range(len(pred_seg))]
-        gt_seg = _gt_of_groups(sample, groups)
+        groups, pred_seg, gt_seg = _panels_of(sample)
         for i, g in enumerate(groups):
             gi = None if gt_seg is None else gt_seg[i]
             panels.append(titled(bev_panel(pred_seg[i], gi, size), f'pred {g} (red: gt)'))
