@@ -12,11 +12,18 @@ architectures come from ``TORCH_CUDA_ARCH_LIST`` (torch's own handling); when it
 unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer cards
 (sm_75 upwards with nvcc 13, which dropped Volta).
 
+When ONNX Runtime's C API header is present (``tools/deployment/fetch_onnxruntime_headers.py``
+puts it into a cache folder, ``tools/bootstrap.sh`` runs it; ``GLSS_ORT_INCLUDE`` overrides the
+folder), a second library is built: ``gaussianlss_ops._onnxruntime``, the op as an ONNX Runtime
+custom op (``ops/csrc/onnxruntime/``, docs/deployment.md). Without the header it is skipped,
+with a message saying how to get it.
+
 Torch must be importable at build time, so install with
 ``pip install --no-build-isolation -e .`` into an environment that already has the pinned
 torch (``tools/bootstrap.sh`` does this).
 """
 import glob
+import json
 import os
 import os.path as osp
 
@@ -24,6 +31,7 @@ from setuptools import find_namespace_packages, setup
 
 ROOT = osp.dirname(osp.abspath(__file__))
 CSRC = osp.join('ops', 'csrc')
+ORT_PINS = osp.join(CSRC, 'onnxruntime', 'c_api_header.json')
 DEFAULT_CUDA_ARCHS = '7.5;8.0;8.6;8.9;9.0+PTX'
 VOLTA_ARCH = '7.0'  # supported by nvcc up to 12.x
 
@@ -54,6 +62,39 @@ def _nvcc_major(cuda_home):
     return int(found.group(1)) if found else None
 
 
+def ort_include_dir():
+    """The folder with ONNX Runtime's C API header, or None (the fetch script's rule)."""
+    with open(osp.join(ROOT, ORT_PINS)) as f:
+        pins = json.load(f)
+    folder = os.environ.get(pins['env'])
+    if not folder:
+        cache = os.environ.get('XDG_CACHE_HOME') or osp.join(osp.expanduser('~'), '.cache')
+        folder = osp.join(cache, pins['cache_subdir'])
+    if all(osp.isfile(osp.join(folder, name)) for name in pins['files']):
+        return folder
+    return None
+
+
+def make_ort_extension(torch, extension):
+    """The ONNX Runtime custom-op library, or None (and why) without the header."""
+    include = ort_include_dir()
+    if include is None:
+        print('[gaussianlss setup] ONNX Runtime custom-op library: skipped, no '
+              'onnxruntime_c_api.h (fetch it with `python tools/deployment/'
+              'fetch_onnxruntime_headers.py`, then build again; docs/deployment.md)')
+        return None
+    torch_lib = osp.join(osp.dirname(torch.__file__), 'lib')
+    print(f'[gaussianlss setup] ONNX Runtime custom-op library: yes (header: {include})')
+    return extension(
+        name='gaussianlss_ops._onnxruntime',
+        sources=_sources('onnxruntime/*.cpp'),
+        include_dirs=[osp.join(ROOT, CSRC), include],
+        extra_compile_args={'cxx': ['-O2', '-fvisibility=hidden']},
+        # libtorch from the torch it was built against, also when torch is not imported yet
+        runtime_library_dirs=[torch_lib],
+    )
+
+
 def make_extensions():
     import torch
     from torch.utils.cpp_extension import CUDA_HOME, CppExtension, CUDAExtension
@@ -82,7 +123,7 @@ def make_extensions():
           f'{"yes" if with_cuda else "no"}, CUDA_HOME={CUDA_HOME}, '
           f'TORCH_CUDA_ARCH_LIST={os.environ.get("TORCH_CUDA_ARCH_LIST")}, '
           f'{len(sources)} sources')
-    return [
+    extensions = [
         extension(
             name='gaussianlss_ops._C',  # built into ops/ (package_dir below)
             sources=sources,
@@ -92,6 +133,8 @@ def make_extensions():
             extra_link_args=['-fopenmp'],
         )
     ]
+    ort = make_ort_extension(torch, CppExtension)
+    return extensions + ([ort] if ort is not None else [])
 
 
 def main():

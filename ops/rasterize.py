@@ -28,6 +28,9 @@ def _check_arguments(means: Tensor, covs: Tensor, features: Tensor, opacities: T
         if not isinstance(t, Tensor):
             raise TypeError(f'{name} must be a torch.Tensor, got {type(t).__name__}')
     for name, v in (('batch_size', batch_size), ('height', height), ('width', width)):
+        if torch.jit.is_tracing() and isinstance(v, Tensor) and v.dim() == 0 \
+                and not v.is_floating_point():
+            continue  # a traced shape (x.shape[0] while tracing is a 0-dim tensor)
         if isinstance(v, bool) or not isinstance(v, int):
             raise TypeError(f'{name} must be an int, got {v!r}')
     if not isinstance(blend, str):
@@ -48,6 +51,11 @@ def rasterize_bev_gaussians_with_state(
     _check_arguments(means, covs, features, opacities, batch_ids, batch_size, height, width,
                      blend)
     ensure_loaded()
+    if torch.onnx.is_in_onnx_export():
+        # one custom node, its batch size dynamic when traced (gaussianlss_ops.onnx)
+        from .onnx import export_forward
+        return export_forward(means, covs, features, opacities, batch_ids, batch_size, height,
+                              width, blend)
     # The op's fourth output (the backend's state for the backward) is held by autograd.
     return torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
         means, covs, features, opacities, batch_ids, batch_size, height, width, blend)[:3]
