@@ -91,7 +91,9 @@ class CameraBEVBase(Base3DDetector):
         """The view transformer's BEV map of a batch.
 
         Args:
-            batch_inputs_dict: ``imgs`` (Tensor[B, N, 3, H, W]).
+            batch_inputs_dict: ``imgs`` (Tensor[B, N, 3, H, W]) and optionally ``cameras``
+                (a :class:`.structures.CameraInputs`, used instead of the samples' metainfo:
+                what the ONNX export passes, tensors in and out).
             batch_data_samples: B data samples whose metainfo holds the camera matrices.
 
         Returns:
@@ -102,7 +104,9 @@ class CameraBEVBase(Base3DDetector):
                            "pack them with PackGaussianLSSInputs(keys=['img', ...])")
         imgs = batch_inputs_dict['imgs']
         img_feats = self.extract_img_feat(imgs)
-        cameras = CameraInputs.from_metainfo(batch_data_samples, imgs.shape[1], imgs.device)
+        cameras = batch_inputs_dict.get('cameras')
+        if cameras is None:
+            cameras = CameraInputs.from_metainfo(batch_data_samples, imgs.shape[1], imgs.device)
         return self.view_transform(img_feats, cameras=cameras)
 
     def view_transform_log_values(self, device) -> dict[str, Tensor]:

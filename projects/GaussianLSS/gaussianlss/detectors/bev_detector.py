@@ -316,6 +316,15 @@ class GaussianLSSBEVDet(CameraBEVBase):
         an empty ``pred_instances`` and, with a segmentation head, ``pred_bev``."""
         feats, bev = self.extract_feat(batch_inputs_dict, batch_data_samples)
         results = self.bbox_head.predict(feats, batch_data_samples)
+        seg_preds = self._seg_preds(bev) if self.seg_head is not None else None
+        return self.pack_predictions(batch_data_samples, results, seg_preds)
+
+    def pack_predictions(self, batch_data_samples: Sequence, results: Sequence,
+                         seg_preds: dict[str, Tensor] | None = None) -> Sequence:
+        """The data samples of :meth:`predict` from the head's decoded boxes (``results``:
+        one ``InstanceData(bboxes_3d, scores_3d, labels_3d)`` per sample, in the augmented
+        frame) and the segmentation head's logits. Also what the ONNX Runtime evaluation
+        (``gaussianlss.deployment``) calls after decoding the exported head maps."""
         if len(results) != len(batch_data_samples):
             raise ValueError(f'GaussianLSSBEVDet: bbox_head.predict returned {len(results)} '
                              f'results for {len(batch_data_samples)} samples')
@@ -334,7 +343,7 @@ class GaussianLSSBEVDet(CameraBEVBase):
             inst.labels_3d = res.labels_3d
             out.append(inst)
         samples = self.add_pred_to_datasample(batch_data_samples, data_instances_3d=out)
-        if self.seg_head is not None:
-            for sample, pred in zip(samples, self.seg_head.predict(self._seg_preds(bev))):
+        if self.seg_head is not None and seg_preds is not None:
+            for sample, pred in zip(samples, self.seg_head.predict(seg_preds)):
                 sample.pred_bev = pred
         return samples

@@ -1,0 +1,137 @@
+"""Exported models in ONNX Runtime on the CPU: sessions, predictions, evaluation.
+
+:func:`create_session` registers the splatting op's custom-op library
+(``gaussianlss_ops.onnx.custom_ops_library``) when the graph has ``gaussian_lss`` nodes (a
+``--splat standard`` export needs none). :class:`OnnxPredictor` turns a dataloader batch into
+the data samples ``model.predict`` returns: the batch goes through the config's data
+preprocessor, the ONNX session computes the head maps, and the model's own heads decode them
+(``bev_head.predict`` for the segmentor, CenterHead's ``predict_by_feat`` and the detector's
+:meth:`..detectors.GaussianLSSBEVDet.pack_predictions` for the detector), so the config's
+``test_evaluator`` scores them exactly as ``tools/test.py`` scores the PyTorch model
+(:func:`evaluate`). The model used there is built from the config; its weights play no part
+(the heads' decoding has none), so no checkpoint is needed.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .export import INPUT_NAMES, DetectorExport, SegmentorExport, inputs_from_batch, \
+    model_kind, read_metadata
+
+__all__ = ['uses_custom_ops', 'create_session', 'run_session', 'OnnxPredictor', 'evaluate']
+
+
+def uses_custom_ops(proto_or_path: Any) -> bool:
+    """Whether the graph has ``gaussian_lss`` nodes (they need the custom-op library)."""
+    import onnx
+
+    from gaussianlss_ops.onnx import DOMAIN
+
+    proto = proto_or_path if isinstance(proto_or_path, onnx.ModelProto) else \
+        onnx.load(str(proto_or_path))
+
+    def walk(graph):
+        for node in graph.node:
+            if node.domain == DOMAIN:
+                return True
+            for attr in node.attribute:
+                if attr.g is not None and attr.g.node and walk(attr.g):
+                    return True
+        return False
+
+    return walk(proto.graph)
+
+
+def create_session(path: str | Path, threads: int | None = None):
+    """An ``onnxruntime.InferenceSession`` on the CPU for an exported file.
+
+    Args:
+        path: the ``.onnx`` file.
+        threads: intra-op threads of ONNX Runtime (and of torch, whose kernel runs the
+            custom node); None: the libraries' defaults.
+
+    Raises:
+        RuntimeError: the graph has ``gaussian_lss`` nodes and the custom-op library is not
+            built (the message names the build command).
+    """
+    import onnxruntime as ort
+
+    from gaussianlss_ops import onnx as ops_onnx
+
+    if uses_custom_ops(path):
+        opts = ops_onnx.session_options(threads)
+    else:
+        opts = ort.SessionOptions()
+        if threads is not None:
+            opts.intra_op_num_threads = int(threads)
+    return ort.InferenceSession(str(path), opts, providers=['CPUExecutionProvider'])
+
+
+def run_session(session, inputs: Sequence[Tensor]) -> list[np.ndarray]:
+    """Run ``session`` on ``(imgs, lidar2img, img_aug_matrix, lidar_aug_matrix)``."""
+    feed = {name: t.detach().cpu().contiguous().numpy() for name, t in zip(INPUT_NAMES, inputs)}
+    return session.run(None, feed)
+
+
+class OnnxPredictor:
+    """``model.predict`` with the network run by ONNX Runtime.
+
+    Args:
+        model: the config's model (built; its weights are not used).
+        onnx_path: the exported file (its metadata must match the model's kind).
+        threads: see :func:`create_session`.
+    """
+
+    def __init__(self, model: nn.Module, onnx_path: str | Path,
+                 threads: int | None = None) -> None:
+        self.model = model.eval()
+        self.kind = model_kind(model)
+        self.meta = read_metadata(onnx_path)
+        if self.meta.get('kind') != self.kind:
+            raise ValueError(f'{onnx_path} holds a {self.meta.get("kind")} export, the config '
+                             f'builds a {self.kind}')
+        self.session = create_session(onnx_path, threads)
+        self.output_names = [o.name for o in self.session.get_outputs()]
+
+    def head_outputs(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        return [torch.from_numpy(a) for a in run_session(self.session, inputs)]
+
+    @torch.no_grad()
+    def predict(self, data_batch: dict) -> list:
+        """The data samples of one dataloader batch with the model's predictions."""
+        inputs, samples = inputs_from_batch(self.model, data_batch)
+        outputs = self.head_outputs(inputs)
+        if self.kind == 'segmentor':
+            preds = SegmentorExport.unflatten(self.output_names, outputs)
+            for sample, pred in zip(samples, self.model.bev_head.predict(preds)):
+                sample.pred_bev = pred
+            return samples
+        preds_dicts, seg = DetectorExport.unflatten(self.output_names, outputs)
+        metas = [s.metainfo for s in samples]
+        results = self.model.bbox_head.predict_by_feat(preds_dicts, metas)
+        return self.model.pack_predictions(samples, results, seg or None)
+
+
+def evaluate(model: nn.Module, loader, evaluator_cfg: Any, onnx_path: str | Path,
+             threads: int | None = None) -> dict[str, float]:
+    """``evaluator_cfg`` (the config's ``test_evaluator``) over ``loader``, the network in
+    ONNX Runtime: what mmengine's test loop does (``process`` per batch, ``evaluate`` over
+    the dataset) with :class:`OnnxPredictor` in place of ``model.test_step``.
+
+    Returns:
+        The metrics, with the names ``tools/test.py`` reports.
+    """
+    from mmengine.evaluator import Evaluator
+
+    predictor = OnnxPredictor(model, onnx_path, threads)
+    evaluator = Evaluator(evaluator_cfg)
+    if hasattr(loader.dataset, 'metainfo'):
+        evaluator.dataset_meta = loader.dataset.metainfo
+    for batch in loader:
+        evaluator.process(data_samples=predictor.predict(batch), data_batch=batch)
+    return {k: float(v) for k, v in evaluator.evaluate(len(loader.dataset)).items()}
