@@ -23,7 +23,8 @@ from torch import Tensor, nn
 from .export import INPUT_NAMES, DetectorExport, SegmentorExport, inputs_from_batch, \
     model_kind, read_metadata
 
-__all__ = ['uses_custom_ops', 'create_session', 'run_session', 'OnnxPredictor', 'evaluate']
+__all__ = ['uses_custom_ops', 'create_session', 'run_session', 'compare_with_eager',
+           'OnnxPredictor', 'evaluate']
 
 
 def uses_custom_ops(proto_or_path: Any) -> bool:
@@ -78,6 +79,22 @@ def run_session(session, inputs: Sequence[Tensor]) -> list[np.ndarray]:
     return session.run(None, feed)
 
 
+@torch.no_grad()
+def compare_with_eager(model: nn.Module, onnx_path: str | Path, inputs: Sequence[Tensor],
+                       threads: int | None = None) -> dict[str, float]:
+    """Max abs difference of every output between ONNX Runtime and PyTorch eager on
+    ``inputs`` (the export wrapper of ``model`` runs the eager side)."""
+    from .export import export_module
+
+    wrapper = export_module(model)
+    eager = wrapper(*inputs)
+    onnx_out = run_session(create_session(onnx_path, threads), inputs)
+    if len(onnx_out) != len(eager):
+        raise ValueError(f'{onnx_path} has {len(onnx_out)} outputs, the model {len(eager)}')
+    return {name: float(np.abs(e.cpu().numpy() - o).max()) if e.numel() else 0.0
+            for name, e, o in zip(wrapper.output_names, eager, onnx_out)}
+
+
 class OnnxPredictor:
     """``model.predict`` with the network run by ONNX Runtime.
 
@@ -118,10 +135,13 @@ class OnnxPredictor:
 
 
 def evaluate(model: nn.Module, loader, evaluator_cfg: Any, onnx_path: str | Path,
-             threads: int | None = None) -> dict[str, float]:
+             threads: int | None = None, results_dir: str | None = None) -> dict[str, float]:
     """``evaluator_cfg`` (the config's ``test_evaluator``) over ``loader``, the network in
     ONNX Runtime: what mmengine's test loop does (``process`` per batch, ``evaluate`` over
     the dataset) with :class:`OnnxPredictor` in place of ``model.test_step``.
+
+    ``results_dir``: where a ``NuScenesMetric`` without ``jsonfile_prefix`` writes its
+    submission (what ``GaussianLSSResultsDirHook`` does for ``tools/test.py``).
 
     Returns:
         The metrics, with the names ``tools/test.py`` reports.
@@ -130,6 +150,9 @@ def evaluate(model: nn.Module, loader, evaluator_cfg: Any, onnx_path: str | Path
 
     predictor = OnnxPredictor(model, onnx_path, threads)
     evaluator = Evaluator(evaluator_cfg)
+    for metric in evaluator.metrics:
+        if results_dir is not None and getattr(metric, 'jsonfile_prefix', 0) is None:
+            metric.jsonfile_prefix = results_dir
     if hasattr(loader.dataset, 'metainfo'):
         evaluator.dataset_meta = loader.dataset.metainfo
     for batch in loader:
