@@ -73,8 +73,9 @@ THRESHOLDS = {'min_alpha': 1.0 / 255.0, 'max_alpha': 0.99, 'min_transmittance': 
               'footprint_sigmas': 3.0}
 ATTRIBUTES = ('channels', 'batch_size', 'height', 'width', 'blend') + tuple(THRESHOLDS)
 ORT_BUILD_HINT = (
-    'fetch ONNX Runtime\'s C API header first (`python tools/deployment/fetch_onnxruntime_headers.py`, '
-    'which tools/bootstrap.sh runs), then build from the repository root with '
+    "fetch ONNX Runtime's C API header first "
+    '(`python tools/deployment/fetch_onnxruntime_headers.py`, which tools/bootstrap.sh runs), '
+    'then build from the repository root with '
     '`python setup.py build_ext --inplace` (or `pip install --no-build-isolation -e .`)')
 
 _SYMBOLIC_OPSETS: set[int] = set()

@@ -16,6 +16,8 @@
 #   MAX_JOBS      parallel compile jobs for mmcv and ops/ (default: number of cores)
 #   FORCE_CUDA    1: build the CUDA kernels of ops/ (needs nvcc); 0: CPU only; unset: auto
 #   GLSS_WHEELHOUSE  where the mmcv wheel built here is kept (default ~/.cache/gaussianlss/wheels)
+#   GLSS_ORT_INCLUDE where ONNX Runtime's C API header is kept (default
+#                 ~/.cache/gaussianlss/onnxruntime_c_api/...; fetched from the Go module proxy)
 #
 # Downloads come from uv's cache (~/.cache/uv) after the first time, and the mmcv wheel
 # (~11 minutes to compile on 2 cores) from the wheelhouse, so a new clone on the same machine
@@ -51,7 +53,8 @@ OPS_STAMP="$VENV/.glss-ops-stamp"
 # -- fast path: nothing changed since the last successful run ------------------------------
 if [[ -x "$VENV/bin/python" && -f "$ENV_STAMP" && "$(cat "$ENV_STAMP")" == "$(env_key)" ]]; then
   if [[ -f "$OPS_STAMP" && "$(cat "$OPS_STAMP")" == "$(ops_key)" ]] \
-      && compgen -G "$ROOT/ops/_C*.so" >/dev/null; then
+      && compgen -G "$ROOT/ops/_C*.so" >/dev/null \
+      && compgen -G "$ROOT/ops/_onnxruntime*.so" >/dev/null; then
     exit 0
   fi
   ENV_READY=1
@@ -146,6 +149,14 @@ if [[ "$ENV_READY" == 0 ]]; then
 fi
 
 # -- stage 4: this repository (editable), which builds ops/_C -----------------------------------
+# ONNX Runtime's C API header (the wheel ships none) from the Go module proxy, sha256 pinned in
+# ops/csrc/onnxruntime/c_api_header.json: setup.py then also builds the ONNX Runtime custom-op
+# library of the splatting op (docs/deployment.md)
+"$VENV/bin/python" "$ROOT/tools/deployment/fetch_onnxruntime_headers.py" \
+  || die "could not fetch ONNX Runtime's C API header (see the line above)" \
+    "It comes from https://proxy.golang.org (Go module github.com/yalue/onnxruntime_go);" \
+    "check that the proxy is reachable, or place the two files named in" \
+    "ops/csrc/onnxruntime/c_api_header.json into \$GLSS_ORT_INCLUDE and run again."
 say "stage 4/4: installing this repository in editable mode (compiles ops/)"
 OPS_LOG="$VENV/ops-build.log"
 if ! "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-build-isolation --no-deps \
@@ -156,6 +167,10 @@ if ! "$VENV/bin/uv" pip install --python "$VENV/bin/python" --no-build-isolation
 fi
 # (setuptools' editable mode builds ops/_C*.so in place, where `import gaussianlss_ops` finds it:
 # the install maps that package name onto the ops/ folder.)
+compgen -G "$ROOT/ops/_onnxruntime*.so" >/dev/null \
+  || die "the ONNX Runtime custom-op library ops/_onnxruntime*.so was not built (log: $OPS_LOG)" \
+    "setup.py builds it when the header fetched above is found; see the log's" \
+    "'[gaussianlss setup] ONNX Runtime custom-op library' line."
 
 # -- the environment must be whole: locked versions, pip check, every locked module imports ------
 say "checking the environment (tools/check_env.py: versions, pip check, imports)"

@@ -71,9 +71,9 @@ def main(argv: list[str] | None = None) -> dict:
     path = export_onnx(model, inputs, args.out, splat=args.splat,
                        dynamic_batch=not args.static_batch,
                        metadata=dict(config=str(args.config), checkpoint=str(args.checkpoint)))
+    batch = f'fixed at {args.batch_size}' if args.static_batch else 'dynamic'
     print(f'export_onnx: wrote {path} ({path.stat().st_size / 2**20:.1f} MiB, splat '
-          f'{args.splat}, batch {"fixed at %d" % args.batch_size if args.static_batch else "dynamic"}'
-          '), onnx.checker: ok')
+          f'{args.splat}, batch {batch}), onnx.checker: ok')
     result = dict(path=str(path), splat=args.splat)
     if not args.no_verify:
         from projects.GaussianLSS.gaussianlss.deployment.runtime import compare_with_eager
