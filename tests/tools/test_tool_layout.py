@@ -19,7 +19,7 @@ TOOLS = REPO / 'tools'
 TOP_LEVEL = {'__init__.py', 'train.py', 'test.py', 'dist_train.sh', 'dist_test.sh',
              'slurm_train.sh', 'slurm_test.sh', 'torchrun_common.sh', 'quickstart.sh',
              'quickstart.py', 'detection_quickstart.py', 'run_tests.sh'}
-FOLDERS = ('analysis_tools', 'dataset_converters', 'misc', 'model_converters')
+FOLDERS = ('analysis_tools', 'dataset_converters', 'deployment', 'misc', 'model_converters')
 SYS_PATH_EDIT = re.compile(r'sys\.path\s*(\.\s*(insert|append|extend)\b|\[[^\]]*\]\s*=|\+?=)')
 IMPORTS_TOOLS = re.compile(r'^\s*(from\s+tools[\s.]|import\s+tools\b)')
 

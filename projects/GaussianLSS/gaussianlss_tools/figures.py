@@ -21,7 +21,7 @@ from projects.GaussianLSS.gaussianlss.visualization.drawing import (
     bev_panel, calibration_panel, denormalize_images, draw_bev_boxes, draw_projected_boxes,
     gaussian_ellipse_panel, group_color, heat_panel, hstack_panels, tile_images,
     tint_low_opacity, titled, vstack_panels)
-from projects.GaussianLSS.gaussianlss.visualization.figures import gt_of_groups
+from projects.GaussianLSS.gaussianlss.visualization.figures import panels_of
 
 __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure']
 
@@ -88,11 +88,10 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     out = []
     imgs = data['inputs']['imgs']
     for b, s in enumerate(samples):
-        if 'pred_bev' not in s or not hasattr(s.pred_bev, 'seg'):
-            raise TypeError(f'{type(model).__name__}.predict gave no pred_bev.seg: the '
+        if 'pred_bev' not in s or not (hasattr(s.pred_bev, 'seg') or hasattr(s.pred_bev, 'map')):
+            raise TypeError(f'{type(model).__name__}.predict gave no pred_bev.seg or .map: the '
                             'prediction pictures need a BEV segmentation model')
-        groups = list(s.pred_bev.groups) if hasattr(s.pred_bev, 'groups') else []
-        gt = gt_of_groups(s, groups)
+        groups, pred, gt = panels_of(s)
         g = None
         if gauss is not None:
             sel = gauss['batch_ids'] == b
@@ -100,7 +99,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
                      opacity=gauss['opacity'][sel], grid=gauss['grid'])
         out.append(dict(
             cams=denormalize_images(imgs[b].float().cpu().numpy(), *norm, rgb=rgb),
-            pred=s.pred_bev.seg.cpu().numpy(), gt=gt, groups=groups,
+            pred=pred, gt=gt, groups=groups,
             opacity=None if aux is None or aux.opacity is None else
             aux.opacity[b].float().cpu().numpy(),
             opacity_threshold=getattr(vt, 'opacity_threshold', None),

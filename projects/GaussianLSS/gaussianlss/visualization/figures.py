@@ -10,12 +10,36 @@ import numpy as np
 from .drawing import (bev_panel, denormalize_images, draw_bev_boxes, draw_projected_boxes,
                       hstack_panels, tile_images, titled)
 
-__all__ = ['result_figure', 'gt_of_groups', 'PRED_COLOR', 'GT_COLOR']
+__all__ = ['result_figure', 'panels_of', 'gt_of_groups', 'PRED_COLOR', 'GT_COLOR']
 
 # BGR of predicted and ground-truth boxes in :func:`result_figure` (red as the ground-truth
 # outline of :func:`.drawing.bev_panel`)
 PRED_COLOR = (0, 255, 0)
 GT_COLOR = (0, 0, 255)
+
+
+def panels_of(sample: Any) -> tuple[list[str], np.ndarray, np.ndarray | None]:
+    """Names, (K, H, W) predictions and ground truth of a sample's object groups followed by
+    its map layers (ground truth None when the sample has none for one of them)."""
+    names, preds, gts = [], [], []
+    pred_bev = sample.pred_bev
+    if hasattr(pred_bev, 'seg'):
+        groups = list(getattr(pred_bev, 'groups', [])) or \
+            [f'group{i}' for i in range(len(pred_bev.seg))]
+        names += groups
+        preds.append(pred_bev.seg.detach().cpu().numpy())
+        gts.append(gt_of_groups(sample, groups))
+    if hasattr(pred_bev, 'map'):
+        layers = list(getattr(pred_bev, 'map_layers', []))
+        names += layers
+        preds.append(pred_bev.map.detach().cpu().numpy())
+        gt_layers = list(sample.metainfo.get('bev_map_layers', []))
+        gt_map = sample.gt_bev.map.cpu().numpy() if 'gt_bev' in sample and \
+            hasattr(sample.gt_bev, 'map') else None
+        gts.append(None if gt_map is None or any(m not in gt_layers for m in layers) else
+                   gt_map[[gt_layers.index(m) for m in layers]])
+    gt = None if any(g is None for g in gts) else np.concatenate(gts)
+    return names, np.concatenate(preds), gt
 
 
 def gt_of_groups(sample: Any, groups: Sequence[str]) -> np.ndarray | None:
@@ -65,10 +89,11 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
     from ..datasets.geometry import box_bev_corners, project_points
 
     has_det = 'pred_instances_3d' in sample
-    has_seg = 'pred_bev' in sample and hasattr(sample.pred_bev, 'seg')
+    has_seg = 'pred_bev' in sample and (hasattr(sample.pred_bev, 'seg') or
+                                        hasattr(sample.pred_bev, 'map'))
     if not (has_det or has_seg):
         raise TypeError('result_figure: the data sample has neither pred_instances_3d nor '
-                        'pred_bev.seg (is it an output of the model\'s test_step?)')
+                        'pred_bev.seg / .map (is it an output of the model\'s test_step?)')
     arr = imgs.detach().cpu().numpy() if hasattr(imgs, 'detach') else np.asarray(imgs)
     cams = denormalize_images(arr, None, None, rgb=False)
     panels = []
@@ -107,11 +132,7 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
         cam_grid = tile_images(cams, cam_cols)
         size = bev_size or cam_grid.shape[0]
     if has_seg:
-        groups = list(getattr(sample.pred_bev, 'groups', []))
-        pred_seg = sample.pred_bev.seg.detach().cpu().numpy()
-        if not groups:
-            groups = [f'group{i}' for i in range(len(pred_seg))]
-        gt_seg = gt_of_groups(sample, groups)
+        groups, pred_seg, gt_seg = panels_of(sample)
         for i, g in enumerate(groups):
             gi = None if gt_seg is None else gt_seg[i]
             panels.append(titled(bev_panel(pred_seg[i], gi, size), f'pred {g} (red: gt)'))
