@@ -13,14 +13,14 @@ unset and no GPU is visible, we build for sm_70 through sm_90 plus PTX for newer
 (sm_75 upwards with nvcc 13, which dropped Volta).
 
 When ONNX Runtime's C API header is present (``tools/deployment/fetch_onnxruntime_headers.py``
-puts it into a cache folder, ``tools/misc/bootstrap.sh`` runs it; ``GLSS_ORT_INCLUDE`` overrides the
+puts it into a cache folder, ``tools/bootstrap.sh`` runs it; ``GLSS_ORT_INCLUDE`` overrides the
 folder), a second library is built: ``gaussianlss_ops._onnxruntime``, the op as an ONNX Runtime
 custom op (``ops/csrc/onnxruntime/``, docs/deployment.md). Without the header it is skipped,
 with a message saying how to get it.
 
 Torch must be importable at build time, so install with
 ``pip install --no-build-isolation -e .`` into an environment that already has the pinned
-torch (``tools/misc/bootstrap.sh`` does this).
+torch (``tools/bootstrap.sh`` does this).
 """
 import glob
 import json

@@ -74,7 +74,7 @@ THRESHOLDS = {'min_alpha': 1.0 / 255.0, 'max_alpha': 0.99, 'min_transmittance': 
 ATTRIBUTES = ('channels', 'batch_size', 'height', 'width', 'blend') + tuple(THRESHOLDS)
 ORT_BUILD_HINT = (
     "fetch ONNX Runtime's C API header first "
-    '(`python tools/deployment/fetch_onnxruntime_headers.py`, which tools/misc/bootstrap.sh runs), '
+    '(`python tools/deployment/fetch_onnxruntime_headers.py`, which tools/bootstrap.sh runs), '
     'then build from the repository root with '
     '`python setup.py build_ext --inplace` (or `pip install --no-build-isolation -e .`)')
 

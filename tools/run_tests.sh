@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The test suite, from a fresh clone or an existing checkout:
 #   bash tools/run_tests.sh [pytest arguments]
-# 1. bootstraps .venv (tools/misc/bootstrap.sh; seconds when nothing changed),
+# 1. bootstraps .venv (tools/bootstrap.sh; seconds when nothing changed),
 # 2. compiles the CUDA kernels of ops/ with nvcc from PyPI, which needs no GPU
 #    (tools/misc/compile_cuda_kernels.sh; GLSS_SKIP_CUDA_COMPILE=1 skips it for quick local runs),
 # 3. runs pytest on tests/ (CUDA tests skip without a GPU).
@@ -9,7 +9,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${GLSS_VENV:-$ROOT/.venv}"
 
-bash "$ROOT/tools/misc/bootstrap.sh"
+bash "$ROOT/tools/bootstrap.sh"
 if [[ "${GLSS_SKIP_CUDA_COMPILE:-0}" != 1 ]]; then
   bash "$ROOT/tools/misc/compile_cuda_kernels.sh"
 fi

@@ -14,7 +14,7 @@ def need_onnx() -> None:
     for mod in ('onnx', 'onnxruntime'):
         if importlib.util.find_spec(mod) is None:
             pytest.skip(f'{mod} is not installed (requirements/stack.lock.txt pins it; '
-                        'tools/misc/bootstrap.sh installs it)')
+                        'tools/bootstrap.sh installs it)')
 
 
 def need_custom_ops() -> None:
@@ -26,7 +26,7 @@ def need_custom_ops() -> None:
     if not has_custom_ops_library():
         pytest.skip('the ONNX Runtime custom-op library gaussianlss_ops/_onnxruntime*.so is '
                     'not built (python tools/deployment/fetch_onnxruntime_headers.py, then '
-                    'python setup.py build_ext --inplace; tools/misc/bootstrap.sh does both)')
+                    'python setup.py build_ext --inplace; tools/bootstrap.sh does both)')
 
 
 class Splat(torch.nn.Module):

@@ -287,18 +287,18 @@ def _work_dir_written(cmd: dc.DocCommand) -> str | None:
     return None
 
 
-#: scripts that start with tools/misc/bootstrap.sh
+#: scripts that start with tools/bootstrap.sh
 BOOTSTRAPPING = ('tools/quickstart.sh', 'tools/run_tests.sh')
 
 
 def _check_bootstrapped(ws: Path, env: dict[str, str], cmd: dc.DocCommand):
     """The bootstrap inside a workspace must have nothing to do: if it had, it would install
     the workspace (a temporary folder) into the environment in place of the checkout."""
-    proc = subprocess.run(['bash', 'tools/misc/bootstrap.sh', '--check'], cwd=ws, env=env,
+    proc = subprocess.run(['bash', 'tools/bootstrap.sh', '--check'], cwd=ws, env=env,
                           capture_output=True, text=True)
     assert proc.returncode == 0, (
         f'{cmd.id} starts with the bootstrap, and {sys.prefix} is not current for this '
-        f'checkout: run `bash tools/misc/bootstrap.sh` (tools/run_tests.sh does) first.\n'
+        f'checkout: run `bash tools/bootstrap.sh` (tools/run_tests.sh does) first.\n'
         f'{proc.stderr}')
 
 

@@ -14,11 +14,13 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 TOOLS = REPO / 'tools'
-#: the entry points at the top: mmdet3d's train/test and launchers, the README's two commands
-#: and the quickstarts they run
-TOP_LEVEL = {'__init__.py', 'train.py', 'test.py', 'dist_train.sh', 'dist_test.sh',
-             'slurm_train.sh', 'slurm_test.sh', 'torchrun_common.sh', 'quickstart.sh',
-             'quickstart.py', 'detection_quickstart.py', 'run_tests.sh'}
+#: the entry points at the top: mmdet3d's train/test and launchers, the README's two commands,
+#: the quickstarts they run, the environment set-up both start with, and the one script a GPU
+#: machine runs
+TOP_LEVEL = {'__init__.py', 'bootstrap.sh', 'cuda_check.sh', 'train.py', 'test.py',
+             'dist_train.sh', 'dist_test.sh', 'slurm_train.sh', 'slurm_test.sh',
+             'torchrun_common.sh', 'quickstart.sh', 'quickstart.py', 'detection_quickstart.py',
+             'run_tests.sh'}
 FOLDERS = ('analysis_tools', 'dataset_converters', 'deployment', 'misc', 'model_converters')
 SYS_PATH_EDIT = re.compile(r'sys\.path\s*(\.\s*(insert|append|extend)\b|\[[^\]]*\]\s*=|\+?=)')
 IMPORTS_TOOLS = re.compile(r'^\s*(from\s+tools[\s.]|import\s+tools\b)')

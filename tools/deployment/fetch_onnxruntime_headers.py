@@ -12,7 +12,7 @@ module zip (about 23 MB, once), checks both files against their sums and writes 
 ``DIR`` (default: ``$GLSS_ORT_INCLUDE``, else ``~/.cache/gaussianlss/onnxruntime_c_api/
 onnxruntime_go-v1.27.0``), where ``setup.py`` looks for them. Files already there with the
 right sums are kept (nothing is downloaded). ``--check``: only say whether they are there
-(exit 0) or not (exit 1). ``tools/misc/bootstrap.sh`` runs it before building the extension.
+(exit 0) or not (exit 1). ``tools/bootstrap.sh`` runs it before building the extension.
 Standard library only.
 """
 from __future__ import annotations

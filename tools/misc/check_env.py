@@ -1,4 +1,4 @@
-"""Check that the environment tools/misc/bootstrap.sh installed is whole, not only self-consistent.
+"""Check that the environment tools/bootstrap.sh installed is whole, not only self-consistent.
 
 Usage::
 

@@ -1,4 +1,4 @@
-"""GPU-side checks of the CUDA Gaussian BEV splatting kernels (run by tools/misc/cuda_check.sh).
+"""GPU-side checks of the CUDA Gaussian BEV splatting kernels (run by tools/cuda_check.sh).
 
 Independent of the test suite: it calls the dispatcher ops directly, so it needs only torch and
 the built ``ops/_C*.so`` (no mmcv / mmdet3d, no ``gaussianlss_ops`` Python wrapper).

@@ -7,7 +7,7 @@
 # inputs with the nuScenes cameras, on CUDA). Without them the model step is skipped with a line in
 # summary.txt; the op steps need only torch.
 #
-#   bash tools/misc/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
+#   bash tools/cuda_check.sh [OUT_DIR]     (default: $OUT if set, else work_dirs/cuda_check)
 #
 # Writes into OUT_DIR: env.txt, build.log, pytest.log, compare.txt, time.txt, benchmark.txt
 # (the op and model benchmark logs), benchmark.md (their tables), summary.txt (8 files, what
@@ -16,7 +16,7 @@
 # GPU's), MAX_JOBS, MODEL_CONFIGS (the two configs compared; default the 224x480 vehicle
 # GaussianLSS and LSS configs), MODEL_BATCH (default 1), MODEL_ITERS (default 30).
 set -uo pipefail
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT_DIR="${1:-${OUT:-$ROOT/work_dirs/cuda_check}}"
 PY="${PYTHON:-python3}"
 mkdir -p "$OUT_DIR"

@@ -5,8 +5,8 @@
 # tools/misc/check_env.py: every locked package at its version, `pip check` clean (less what
 # requirements/excludes.txt leaves out on purpose) and every locked package importing.
 #
-#   bash tools/misc/bootstrap.sh          # idempotent: a second run checks two stamps and exits
-#   bash tools/misc/bootstrap.sh --check  # only says whether that second run would do nothing
+#   bash tools/bootstrap.sh          # idempotent: a second run checks two stamps and exits
+#   bash tools/bootstrap.sh --check  # only says whether that second run would do nothing
 #                                    # (exit 0) or would install or build (exit 1)
 #
 # Environment variables:
@@ -24,7 +24,7 @@
 # is set up in about a minute.
 set -euo pipefail
 
-ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${GLSS_VENV:-$ROOT/.venv}"
 LOCK="$ROOT/requirements/stack.lock.txt"
 EXCLUDES="$ROOT/requirements/excludes.txt"   # what the lock leaves out on purpose (open3d), and why
@@ -41,7 +41,7 @@ die() {
 }
 
 hash_files() { cat "$@" 2>/dev/null | sha256sum | cut -d' ' -f1; }
-env_key() { hash_files "$LOCK" "$EXCLUDES" "$ROOT/tools/misc/bootstrap.sh" "$ROOT/tools/misc/check_env.py"; }
+env_key() { hash_files "$LOCK" "$EXCLUDES" "$ROOT/tools/bootstrap.sh" "$ROOT/tools/misc/check_env.py"; }
 ops_key() {
   # The extension depends on its sources, the build script and the compile mode.
   (cd "$ROOT" && find ops/csrc -type f | LC_ALL=C sort | xargs cat setup.py; \
