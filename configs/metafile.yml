@@ -188,6 +188,14 @@ Models:
       Backbone: 'EfficientNet-B4'
       Resolution: 224x480
 
+  - Name: gaussianlss_effb4_224x480_all_classes
+    In Collection: GaussianLSS
+    Config: configs/gaussianlss/gaussianlss_effb4_224x480_all_classes.py
+    Metadata:
+      Backbone: 'EfficientNet-B4'
+      Resolution: 224x480
+      Visibility: 'pedestrians >= 2 (40 % visible), vehicles and map layers unfiltered'
+
   - Name: gaussianlss_effb4_224x480_vehicle_depth1-61m_32bins
     In Collection: GaussianLSS
     Config: configs/gaussianlss/gaussianlss_effb4_224x480_vehicle_depth1-61m_32bins.py
