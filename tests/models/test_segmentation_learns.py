@@ -13,8 +13,10 @@ the best-threshold IoU of each class. Pedestrians are one to three pixels wide o
 and take longer than the test's budget to segment at IoU 0.5, so for them the criterion is
 the ratio of the mean probability on their visible pixels to the mean on the background.
 Calibration (300 steps, AMD EPYC, one thread, load ~6): vehicle 0.36, drivable area 0.95,
-pedestrian crossing 0.81, walkway 0.76 IoU at 0.5; pedestrian ratio 7.7. The bounds are a
-third to a half of these.
+pedestrian crossing 0.81, walkway 0.76 IoU at 0.5; pedestrian ratio 7.7; with the AVX2
+kernels (idle) best-threshold IoUs 0.30 / 0.96 / 0.76 / 0.83. With the targets mirrored
+left-right (a target that does not follow the frame) the same run gives 0.16 / 0.65 / 0.39 /
+0.14: the bounds lie between the two, about 0.75x the correct run and 1.4x the mirrored one.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ CONFIG = REPO / 'configs' / 'quickstart' / 'gaussianlss_all_classes_quickstart_c
 FRAME = 1  # of nuscenes_infos_val.pkl
 STEPS = 300
 EVAL_DRAWS = 4
-MIN_IOU = {'vehicle': 0.15, 'drivable_area': 0.6, 'ped_crossing': 0.35, 'walkway': 0.4,
+MIN_IOU = {'vehicle': 0.22, 'drivable_area': 0.8, 'ped_crossing': 0.55, 'walkway': 0.45,
            'divider': 0.15}
 MIN_PEDESTRIAN_RATIO = 3.0
 
