@@ -1,9 +1,11 @@
 """nuScenes data layer: info conversion, the dataset class and the pipeline transforms.
 
-Importing this package registers ``GaussianLSSNuScenesDataset`` (``DATASETS``), the
+Importing this package registers ``GaussianLSSNuScenesDataset`` and the class-balancing
+wrapper ``GaussianLSSCBGSDataset`` (``DATASETS``), the
 per-sample-seeded ``GaussianLSSSeededSampler`` (``DATA_SAMPLERS``) and the transforms of
 :mod:`.transforms` (``TRANSFORMS``) in mmdet3d's registries.
 """
+from .class_balanced import GaussianLSSCBGSDataset
 from .nuscenes_dataset import GaussianLSSNuScenesDataset
 from .seeded_samples import GaussianLSSSeededSampler, SeededSamplesMixin
 from .transforms import (GaussianLSSBEVAug, GaussianLSSBEVTargets, GaussianLSSImageAug,
@@ -11,7 +13,7 @@ from .transforms import (GaussianLSSBEVAug, GaussianLSSBEVTargets, GaussianLSSIm
                          LoadGaussianLSSMultiViewImages, PackGaussianLSSInputs)
 
 __all__ = [
-    'GaussianLSSNuScenesDataset', 'LoadGaussianLSSMultiViewImages',
+    'GaussianLSSNuScenesDataset', 'GaussianLSSCBGSDataset', 'LoadGaussianLSSMultiViewImages',
     'LoadGaussianLSSAnnotations3D', 'GaussianLSSImageAug', 'GaussianLSSBEVAug',
     'GaussianLSSBEVTargets', 'GaussianLSSMapLayers', 'PackGaussianLSSInputs',
     'GaussianLSSSeededSampler', 'SeededSamplesMixin',

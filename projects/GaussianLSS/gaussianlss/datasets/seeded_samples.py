@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import random
 from typing import Iterator
 
@@ -127,7 +128,7 @@ class GaussianLSSSeededSampler(DefaultSampler):
             print_log(f'GaussianLSSSeededSampler: {type(dataset).__name__} does not take seeded '
                       'indices (SeededSamplesMixin); its augmentation follows the worker '
                       'processes\' generators and a resumed run will not repeat it exactly',
-                      logger='current', level='WARNING')
+                      logger='current', level=logging.WARNING)
 
     def skip_next(self, num_indices: int) -> None:
         """Leave out the first ``num_indices`` indices of this rank in the next epoch's
