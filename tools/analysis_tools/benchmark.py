@@ -205,6 +205,8 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
         stages = present_stages(model)
         spent: dict[str, float] = {}
         starts: dict[str, float] = {}
+        # the aux the view transformer returned in the last hooked predict (the retention)
+        returned: dict[str, Any] = {}
         handles = []
         for name, mod in stages:
             def pre(_m, _a, name=name):
@@ -214,6 +216,8 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
             def post(_m, _a, _o, name=name):
                 sync()
                 spent[name] = spent.get(name, 0.0) + time.perf_counter() - starts[name]
+                if name == 'view_transform':
+                    returned['aux'] = getattr(_o, 'aux', None)
 
             handles += [mod.register_forward_pre_hook(pre), mod.register_forward_hook(post)]
         per_stage: dict[str, list[float]] = {name: [] for name, _ in stages}
@@ -252,8 +256,8 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
     else:
         result.update(memory_kind='process_peak_rss', peak_memory_mib=_peak_rss_mib(),
                       rss_before_inference_mib=rss_before)
-    aux = model.view_transform.last_aux
-    if aux is not None and aux.retained_fraction is not None:
+    aux = returned.get('aux')
+    if aux is not None and getattr(aux, 'retained_fraction', None) is not None:
         result['retained_fraction'] = float(aux.retained_fraction)
     return result
 

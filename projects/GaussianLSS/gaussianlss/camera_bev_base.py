@@ -8,15 +8,22 @@ Data flow for B samples of N views::
                     (one neck, or a list of necks run in sequence: e.g. mmdet FPN, then
                     AlignConcatNeck)
     cameras         the data samples' metainfo -> :class:`.structures.CameraInputs`
-    view_transform  (B, N, C, fH, fW) + cameras -> BEV (B, C_bev, H_bev, W_bev)
-    depth_loss      optional: the view transformer's depth logits against the samples'
-                    LiDAR ``gt_depth`` (B, N, fH, fW) (``GaussianLSSLidarDepth``)
+    view_transform  (B, N, C, fH, fW) + cameras -> :class:`.structures.ViewTransformResult`:
+                    ``bev`` (B, C_bev, H_bev, W_bev) and ``aux``
+                    (:class:`.structures.ViewTransformAux`)
+    depth_loss      optional: ``aux.depth_logits`` against the samples' LiDAR ``gt_depth``
+                    (B, N, fH, fW) (``GaussianLSSLidarDepth``)
 
-:class:`CameraBEVBase` owns these stages; the segmentor and the detectors differ only in what
-they put on the BEV (a U-Net and segmentation heads; a BEV encoder and a 3D box head).
+:class:`CameraBEVBase` owns these stages: :meth:`CameraBEVBase.extract_bev_feat` returns the
+view transformer's result, and the models hand its ``aux`` on explicitly, to
+:meth:`CameraBEVBase.depth_losses` and :meth:`CameraBEVBase.view_transform_log_values` in
+``loss`` (the logged ``vt_*`` values) and out of ``predict_with_aux`` (for the tools); the
+model keeps nothing of a forward. The segmentor and the detectors differ only in what they
+put on the BEV (a U-Net and segmentation heads; a BEV encoder and a 3D box head).
 The BEV is in the augmented LiDAR frame (``datasets/geometry.py``); ``view_transform.type``
-is ``GaussianLSSTransform`` or ``LSSBaselineTransform`` (any transformer that takes
-``cameras=`` and keeps a ``last_aux``).
+is ``GaussianLSSTransform`` or ``LSSBaselineTransform`` (any transformer with the call
+``view_transform(img_feats, cameras) -> ViewTransformResult``,
+:class:`.view_transforms.common.ViewTransformBase`).
 """
 from __future__ import annotations
 
@@ -27,7 +34,7 @@ from mmdet3d.models import Base3DDetector
 from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
-from .structures import CameraInputs
+from .structures import CameraInputs, ViewTransformAux, ViewTransformResult
 
 __all__ = ['CameraBEVBase']
 
@@ -87,8 +94,9 @@ class CameraBEVBase(Base3DDetector):
             feats = feats[0]
         return feats.reshape(b, n, *feats.shape[1:])
 
-    def extract_bev_feat(self, batch_inputs_dict: dict, batch_data_samples: Sequence) -> Tensor:
-        """The view transformer's BEV map of a batch.
+    def extract_bev_feat(self, batch_inputs_dict: dict,
+                         batch_data_samples: Sequence) -> ViewTransformResult:
+        """The view transformer's result for a batch: the BEV map and the aux.
 
         Args:
             batch_inputs_dict: ``imgs`` (Tensor[B, N, 3, H, W]) and optionally ``cameras``
@@ -97,7 +105,9 @@ class CameraBEVBase(Base3DDetector):
             batch_data_samples: B data samples whose metainfo holds the camera matrices.
 
         Returns:
-            Tensor[B, C_bev, H_bev, W_bev] in the augmented LiDAR frame.
+            :class:`.structures.ViewTransformResult`: ``bev`` (Tensor[B, C_bev, H_bev,
+            W_bev], augmented LiDAR frame) and ``aux`` (:class:`.structures.ViewTransformAux`,
+            its ``depth_logits`` with their graph, for :meth:`depth_losses`).
         """
         if 'imgs' not in batch_inputs_dict:
             raise KeyError(f"{type(self).__name__} needs inputs['imgs'] (multi-view images); "
@@ -107,27 +117,32 @@ class CameraBEVBase(Base3DDetector):
         cameras = batch_inputs_dict.get('cameras')
         if cameras is None:
             cameras = CameraInputs.from_metainfo(batch_data_samples, imgs.shape[1], imgs.device)
-        return self.view_transform(img_feats, cameras=cameras)
+        return self.view_transform(img_feats, cameras)
 
-    def view_transform_log_values(self, device) -> dict[str, Tensor]:
-        """The view transformer's statistics of the last forward, to log with the losses."""
-        aux = self.view_transform.last_aux
+    def view_transform_log_values(self, aux: ViewTransformAux | None,
+                                  device) -> dict[str, Tensor]:
+        """The view transformer's statistics of a forward (its ``aux``), to log with the
+        losses (:meth:`.structures.ViewTransformAux.log_values`; empty for None)."""
         return aux.log_values(device) if aux is not None else {}
 
-    def depth_losses(self, batch_data_samples: Sequence) -> dict[str, Tensor]:
-        """``loss_depth`` of the last forward (empty without ``depth_loss``).
+    def depth_losses(self, aux: ViewTransformAux | None,
+                     batch_data_samples: Sequence) -> dict[str, Tensor]:
+        """``loss_depth`` of a forward's ``aux`` (empty without ``depth_loss``).
+
+        Args:
+            aux: the view transformer's aux of the forward (its ``depth_logits`` with
+                their graph).
+            batch_data_samples: the B data samples with ``gt_depth``.
 
         Raises:
-            KeyError: a sample has no ``gt_depth``, or the view transformer keeps no
-                ``depth_logits``.
+            KeyError: a sample has no ``gt_depth``, or the aux has no ``depth_logits``.
         """
         if self.depth_loss is None:
             return {}
-        aux = self.view_transform.last_aux
         logits = getattr(aux, 'depth_logits', None)
         if logits is None:
             raise KeyError(f'{type(self).__name__}: depth_loss needs the view transformer to '
-                           f'keep last_aux.depth_logits; {type(self.view_transform).__name__} '
+                           f'return aux.depth_logits; {type(self.view_transform).__name__} '
                            'does not')
         targets = []
         for i, sample in enumerate(batch_data_samples):
@@ -139,6 +154,13 @@ class CameraBEVBase(Base3DDetector):
         target = torch.stack(targets).to(logits.device)
         vt = self.view_transform
         return dict(loss_depth=self.depth_loss(logits, target, vt.depth_bins, vt.depth_range))
+
+    def predict_with_aux(self, batch_inputs_dict: dict, batch_data_samples: Sequence
+                         ) -> tuple[Sequence, ViewTransformAux]:
+        """``predict``'s data samples and the view transformer's aux of that forward (what
+        the tools read: depth distributions, opacities, retained Gaussians). Implemented by
+        the models; ``predict`` is this without the aux."""
+        raise NotImplementedError(f'{type(self).__name__} does not implement predict_with_aux')
 
     def _check_samples(self, batch_data_samples: Sequence | None) -> Sequence:
         if batch_data_samples is None:

@@ -5,9 +5,12 @@
   per batch, from the data samples' metainfo (:meth:`CameraInputs.from_metainfo`, what the
   models do) or from the tensors of mmdet3d BEVFusion's ``view_transform`` call
   (:meth:`CameraInputs.from_tensors`).
-* :class:`ViewTransformAux`: what a view transformer's last forward saw and kept (opacity,
-  depth distribution and its moments, retained-Gaussian counts), for logging, hooks and
-  figures; :meth:`ViewTransformAux.log_values` gives the scalars the models log.
+* :class:`ViewTransformResult`: what a view transformer's forward returns, the BEV map and
+  a :class:`ViewTransformAux`.
+* :class:`ViewTransformAux`: what the forward saw besides the BEV (opacity, depth
+  distribution and its moments, retained-Gaussian counts, the depth logits), for the depth
+  loss, logging, hooks and figures; :meth:`ViewTransformAux.log_values` gives the scalars
+  the models log.
 
 Matrices are float64: the view transformer inverts them (camera geometry in double).
 Frames and conventions: ``datasets/geometry.py`` (overview: docs/architecture.md).
@@ -15,13 +18,13 @@ Frames and conventions: ``datasets/geometry.py`` (overview: docs/architecture.md
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ['CameraInputs', 'ViewTransformAux', 'metainfo_dicts']
+__all__ = ['CameraInputs', 'ViewTransformAux', 'ViewTransformResult', 'metainfo_dicts']
 
 
 def metainfo_dicts(metas: Any) -> list[dict]:
@@ -197,7 +200,8 @@ class CameraInputs:
 
 @dataclass
 class ViewTransformAux:
-    """What a view transformer's last forward kept (detached, but for ``depth_logits``).
+    """What a view transformer's forward returns besides the BEV (detached, but for
+    ``depth_logits``); the ``aux`` of :class:`ViewTransformResult`.
 
     Attributes:
         depth (Tensor[B, N, D, fH, fW]): the depth distributions over the bins.
@@ -234,10 +238,26 @@ class ViewTransformAux:
     depth_logits: Tensor | None = None
 
     def log_values(self, device: torch.device | str) -> dict[str, Tensor]:
-        """Scalars to log next to the losses (no gradient; keys without ``loss``)."""
+        """Scalars to log next to the losses (no gradient; keys without ``loss``):
+        ``vt_retained_fraction``, ``vt_num_gaussians_retained`` and ``vt_num_gaussians``
+        (GaussianLSS; none for LSS). The counts are exact in float32 (below 2^24)."""
         out = {}
-        for key in ('retained_fraction', 'num_gaussians_retained'):
+        for key in ('retained_fraction', 'num_gaussians_retained', 'num_gaussians'):
             value = getattr(self, key)
             if value is not None:
                 out[f'vt_{key}'] = torch.as_tensor(value, dtype=torch.float32).mean().to(device)
         return out
+
+
+class ViewTransformResult(NamedTuple):
+    """What a view transformer's forward returns (``bev, aux = view_transform(x, cameras)``).
+
+    Attributes:
+        bev (Tensor[B, C, H, W]): the BEV feature map, the finest grid of the transformer's
+            ``bev_scales`` in its ``bev_layout`` ((B, C, W, H) with ``'xy'``).
+        aux (ViewTransformAux): what the forward saw besides the BEV; ``aux.depth_logits``
+            keeps its graph (the depth loss trains through it), the rest is detached.
+    """
+
+    bev: Tensor
+    aux: ViewTransformAux

@@ -16,7 +16,7 @@ Three parts, used by ``tools/analysis_tools/depth_uncertainty.py`` and ``tools/q
    beside the metrics (how much the target itself is ambiguous at this resolution).
 2. **The prediction at that pixel**: the categorical distribution ``p`` over the ``D`` bins of
    width ``w`` (centres ``d_i``), its mean ``\mu = \sum_i p_i d_i`` and a variance
-   ``\sigma^2``: GaussianLSS's ``last_aux.depth_var`` (the variance it splatted), for LSS
+   ``\sigma^2``: GaussianLSS's ``aux.depth_var`` (the variance it splatted), for LSS
    the distribution's own ``\sum_i p_i (d_i - \mu)^2`` (:func:`distribution_moments`).
 3. **Metrics** (pure numpy, :func:`depth_uncertainty_metrics`), optionally weighted per pixel
    (``weights``: GaussianLSS's opacity, where the model says a pixel matters), for the target
@@ -412,17 +412,19 @@ def _view_transform(model: Any) -> Any:
 
     model = unwrap_model(model)
     vt = getattr(model, 'view_transform', None)
-    if vt is None or not hasattr(vt, 'last_aux'):
-        raise AttributeError(f'{type(model).__name__} has no view_transform with last_aux: '
-                             'the depth-uncertainty evaluation needs a GaussianLSS or LSS '
-                             'view transformer (GaussianLSSTransform, LSSBaselineTransform)')
+    if vt is None or not hasattr(vt, 'depth_bins') or not hasattr(model, 'predict_with_aux'):
+        raise AttributeError(f'{type(model).__name__} has no predict_with_aux and '
+                             'view_transform with depth bins: the depth-uncertainty evaluation '
+                             'needs a model of the plugin (GaussianLSSSegmentor, '
+                             'GaussianLSSBEVDet) with a GaussianLSS or LSS view transformer '
+                             '(GaussianLSSTransform, LSSBaselineTransform)')
     return model, vt
 
 
 def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = None,
                         progress: Callable[[str], None] | None = None) -> PixelPairs:
-    """Run ``model.predict`` over ``data_loader`` (unshuffled) and pair, per feature pixel
-    that holds LiDAR points, the target with the view transformer's ``last_aux``.
+    """Run ``model.predict_with_aux`` over ``data_loader`` (unshuffled) and pair, per feature
+    pixel that holds LiDAR points, the target with the view transformer's aux of the batch.
 
     The LiDAR file of each sample comes from the dataset's info (``get_data_info`` in loader
     order; the sample token is checked against the batch's metainfo).
@@ -455,19 +457,18 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
             break
         with torch.no_grad():
             data = model.data_preprocessor(data, False)
-            samples = model.predict(data['inputs'], data['data_samples'])
-        aux = vt.last_aux
+            samples, aux = model.predict_with_aux(data['inputs'], data['data_samples'])
         if aux is None or getattr(aux, 'depth', None) is None:
-            raise AttributeError(f'{type(vt).__name__}.last_aux holds no depth distribution '
-                                 'after predict')
+            raise AttributeError(f'the aux of {type(vt).__name__} holds no depth distribution '
+                                 'after predict_with_aux')
         b, n, d, f_h, f_w = aux.depth.shape
         if d != len(bins):
-            raise ValueError(f'last_aux.depth has {d} bins, depth_bins has {len(bins)}')
+            raise ValueError(f'aux.depth has {d} bins, depth_bins has {len(bins)}')
         probs = aux.depth.double().cpu().numpy()
         mean = aux.depth_mean.double().cpu().numpy()
         if aux.depth_var is not None:
             var = aux.depth_var.double().cpu().numpy()
-            var_source = 'last_aux.depth_var (the splatted variance)'
+            var_source = 'aux.depth_var (the splatted variance)'
         else:
             var = distribution_moments(np.moveaxis(probs, 2, -1).reshape(-1, d), bins)[1]
             var = var.reshape(b, n, f_h, f_w)

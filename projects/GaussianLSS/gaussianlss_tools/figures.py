@@ -1,9 +1,9 @@
 r"""Pictures of a model's prediction for one sample, and of a data sample for the browser
 (``tools/misc/visualize.py``, ``tools/quickstart.py``, ``tools/misc/browse_dataset.py``).
 
-:func:`predict_for_visualization` runs a model's ``predict`` on a data batch and gathers, per
-sample, what the pictures need: the input images, the predicted and ground-truth BEV maps, and
-from the view transformer's ``last_aux`` the opacity, the depth uncertainty
+:func:`predict_for_visualization` runs a model's ``predict_with_aux`` on a data batch and
+gathers, per sample, what the pictures need: the input images, the predicted and ground-truth
+BEV maps, and from the view transformer's aux of that forward the opacity, the depth uncertainty
 ``\sigma_d = \sqrt{\sum_i p_i (d_i - \bar d)^2}`` (metres) and, for GaussianLSS, the splatted
 BEV Gaussians (means and covariances on the finest grid, recomputed from the same rays and
 depth moments the forward used). :func:`prediction_figure` and :func:`data_sample_figure`
@@ -27,7 +27,8 @@ __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure
 
 
 def _depth_std(aux: Any, depth_bins: Any) -> np.ndarray | None:
-    """(B, N, fH, fW) depth standard deviation in metres from ``last_aux``, or None."""
+    """(B, N, fH, fW) depth standard deviation in metres from a view transformer's aux, or
+    None."""
     import torch
 
     if aux is None:
@@ -44,11 +45,12 @@ def _depth_std(aux: Any, depth_bins: Any) -> np.ndarray | None:
 
 def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = True
                               ) -> list[dict]:
-    """Run ``predict`` on a collated batch and collect the per-sample picture inputs.
+    """Run ``predict_with_aux`` on a collated batch and collect the per-sample picture inputs.
 
     Args:
-        model: a ``GaussianLSSSegmentor``-like model (``data_preprocessor``, ``predict``,
-            ``view_transform`` with ``last_aux``), possibly wrapped.
+        model: a ``GaussianLSSSegmentor``-like model (``data_preprocessor``,
+            ``predict_with_aux``: the data samples and the view transformer's aux,
+            ``view_transform``), possibly wrapped.
         data: a batch of the test dataloader (``inputs``, ``data_samples``).
         with_gaussians: also recompute the splatted BEV Gaussians (GaussianLSS only).
 
@@ -70,8 +72,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     model.eval()
     with torch.no_grad():
         data = model.data_preprocessor(data, False)
-        samples = model.predict(data['inputs'], data['data_samples'])
-    aux = vt.last_aux
+        samples, aux = model.predict_with_aux(data['inputs'], data['data_samples'])
     prep = model.data_preprocessor
     mean = getattr(prep, 'mean', None)
     std = getattr(prep, 'std', None)
@@ -110,7 +111,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
 
 
 def _bev_gaussians(vt: Any, cameras: CameraInputs, aux: Any) -> dict:
-    """The retained Gaussians of the last forward on the finest grid (numpy)."""
+    """The retained Gaussians of a forward (its ``aux``) on the finest grid (numpy)."""
     import torch
 
     from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import \

@@ -36,6 +36,7 @@ from torch import Tensor, nn
 
 from ..camera_bev_base import CameraBEVBase
 from ..datasets.geometry import transform_boxes_bev
+from ..structures import ViewTransformAux
 
 __all__ = ['GaussianLSSBEVDet', 'check_head_grid', 'boxes_to_original_frame']
 
@@ -245,18 +246,18 @@ class GaussianLSSBEVDet(CameraBEVBase):
             return [feats]
         return list(feats)
 
-    def extract_feat(self, batch_inputs_dict: dict,
-                     batch_data_samples: Sequence) -> tuple[list[Tensor], Tensor]:
-        """Head features and the view transformer's BEV.
+    def extract_feat(self, batch_inputs_dict: dict, batch_data_samples: Sequence
+                     ) -> tuple[list[Tensor], Tensor, ViewTransformAux]:
+        """Head features, the view transformer's BEV and its aux.
 
         Returns:
-            ``(feats, bev)``: the list of maps for ``bbox_head`` and
-            Tensor[B, C_bev, H_bev, W_bev].
+            ``(feats, bev, aux)``: the list of maps for ``bbox_head``,
+            Tensor[B, C_bev, H_bev, W_bev] and the :class:`..structures.ViewTransformAux`.
         """
-        bev = self.extract_bev_feat(batch_inputs_dict, batch_data_samples)
+        bev, aux = self.extract_bev_feat(batch_inputs_dict, batch_data_samples)
         feats = self.encode_bev(bev)
         self._check_feature_grid(feats)
-        return feats, bev
+        return feats, bev, aux
 
     def _check_feature_grid(self, feats: list[Tensor]) -> None:
         # A CenterHead whose grid disagrees with the features would gather targets at wrong
@@ -280,7 +281,7 @@ class GaussianLSSBEVDet(CameraBEVBase):
                  **kwargs) -> Any:
         """Raw head outputs (``bbox_head(feats)``; with a seg head, a dict of both)."""
         samples = self._check_samples(batch_data_samples)
-        feats, bev = self.extract_feat(batch_inputs_dict, samples)
+        feats, bev, _ = self.extract_feat(batch_inputs_dict, samples)
         out = self.bbox_head(feats)
         if self.seg_head is None:
             return out
@@ -297,7 +298,7 @@ class GaussianLSSBEVDet(CameraBEVBase):
                 raise KeyError(f'GaussianLSSBEVDet: data sample {i} has no gt_instances_3d; '
                                'load the boxes (LoadGaussianLSSAnnotations3D) and pack '
                                "gt_bboxes_3d/gt_labels_3d (PackGaussianLSSInputs keys)")
-        feats, bev = self.extract_feat(batch_inputs_dict, batch_data_samples)
+        feats, bev, aux = self.extract_feat(batch_inputs_dict, batch_data_samples)
         losses = dict(self.bbox_head.loss(feats, batch_data_samples))
         if self.seg_head is not None:
             seg_losses = self.seg_head.loss(self._seg_preds(bev), batch_data_samples)
@@ -306,18 +307,23 @@ class GaussianLSSBEVDet(CameraBEVBase):
                 raise KeyError(f'GaussianLSSBEVDet: detection and segmentation losses share '
                                f'the names {clash}')
             losses.update(seg_losses)
-        losses.update(self.depth_losses(batch_data_samples))
-        losses.update(self.view_transform_log_values(bev.device))
+        losses.update(self.depth_losses(aux, batch_data_samples))
+        losses.update(self.view_transform_log_values(aux, bev.device))
         return losses
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: Sequence,
                 **kwargs) -> Sequence:
         """Data samples with ``pred_instances_3d`` (9-dim LiDAR boxes in the original frame),
         an empty ``pred_instances`` and, with a segmentation head, ``pred_bev``."""
-        feats, bev = self.extract_feat(batch_inputs_dict, batch_data_samples)
+        return self.predict_with_aux(batch_inputs_dict, batch_data_samples)[0]
+
+    def predict_with_aux(self, batch_inputs_dict: dict, batch_data_samples: Sequence
+                         ) -> tuple[Sequence, ViewTransformAux]:
+        """:meth:`predict`'s data samples and the view transformer's aux of the forward."""
+        feats, bev, aux = self.extract_feat(batch_inputs_dict, batch_data_samples)
         results = self.bbox_head.predict(feats, batch_data_samples)
         seg_preds = self._seg_preds(bev) if self.seg_head is not None else None
-        return self.pack_predictions(batch_data_samples, results, seg_preds)
+        return self.pack_predictions(batch_data_samples, results, seg_preds), aux
 
     def pack_predictions(self, batch_data_samples: Sequence, results: Sequence,
                          seg_preds: dict[str, Tensor] | None = None) -> Sequence:

@@ -1,9 +1,11 @@
 r"""Per-epoch statistics of the Gaussians that GaussianLSS's opacity threshold keeps.
 
-After every training iteration the view transformer's ``last_aux`` holds the number of
-candidate Gaussians ``n`` (one per feature pixel of every view of the batch) and the number
-``r`` with opacity above ``opacity_threshold`` (the ones splatted). Over the ``I`` iterations
-of an epoch (and all ranks) the hook reports
+Every training iteration the model logs, with its losses, the view transformer's number of
+candidate Gaussians ``n`` (``vt_num_gaussians``: one per feature pixel of every view of the
+batch) and the number ``r`` with opacity above ``opacity_threshold`` (the ones splatted,
+``vt_num_gaussians_retained``); the hook reads them from the iteration's outputs (the log
+variables ``train_step`` returns) and the batch size ``B`` from its data samples. Over the
+``I`` iterations of an epoch (and all ranks) it reports
 
 .. math::
     \bar f = \frac{1}{I} \sum_i \frac{r_i}{n_i}, \qquad
@@ -27,7 +29,8 @@ from mmengine.hooks import Hook
 
 from .unwrap import unwrap_model
 
-__all__ = ['GaussianLSSRetainedGaussiansHook', 'find_view_transform']
+__all__ = ['GaussianLSSRetainedGaussiansHook', 'find_view_transform', 'logged_counts',
+           'batch_size']
 
 
 def find_view_transform(model: Any, attr: str = 'view_transform') -> Any:
@@ -35,12 +38,30 @@ def find_view_transform(model: Any, attr: str = 'view_transform') -> Any:
     return getattr(unwrap_model(model), attr, None)
 
 
+def logged_counts(outputs: Any) -> tuple[float, float] | None:
+    """``(r, n)``: ``vt_num_gaussians_retained`` and ``vt_num_gaussians`` of a training
+    iteration's outputs (the log variables, tensors or numbers), or None without them."""
+    if not isinstance(outputs, dict):
+        return None
+    values = [outputs.get(k) for k in ('vt_num_gaussians_retained', 'vt_num_gaussians')]
+    if any(v is None for v in values):
+        return None
+    return tuple(float(v.item() if isinstance(v, torch.Tensor) else v) for v in values)
+
+
+def batch_size(data_batch: Any) -> int:
+    """Number of samples of a collated batch (its ``data_samples``; 1 when it has none)."""
+    samples = data_batch.get('data_samples') if isinstance(data_batch, dict) else None
+    return len(samples) if samples is not None and len(samples) > 0 else 1
+
+
 @HOOKS.register_module()
 class GaussianLSSRetainedGaussiansHook(Hook):
     """Log the mean fraction and count of Gaussians kept by the opacity threshold per epoch.
 
     Add it with ``custom_hooks = [dict(type='GaussianLSSRetainedGaussiansHook')]``. Models
-    whose view transformer reports no retention (the LSS baseline) give no lines.
+    whose view transformer reports no retention (the LSS baseline), or that do not log it
+    (``GaussianLSSBEVFusionCamera``: upstream's losses), give no lines.
 
     Args:
         out_file: JSON lines file name, relative to the work dir (or absolute).
@@ -71,14 +92,11 @@ class GaussianLSSRetainedGaussiansHook(Hook):
 
     def after_train_iter(self, runner, batch_idx: int, data_batch: Any = None,
                          outputs: Any = None) -> None:
-        vt = find_view_transform(runner.model, self.view_transform_attr)
-        aux = vt.last_aux
-        if aux is None or aux.num_gaussians_retained is None or aux.num_gaussians is None:
-            return  # before the first forward, or a view transformer without Gaussians (LSS)
-        total = float(aux.num_gaussians)
-        per_sample = aux.num_gaussians_retained_per_sample
-        batch = int(per_sample.numel()) if per_sample is not None else 1
-        retained = float(aux.num_gaussians_retained)
+        counts = logged_counts(outputs)
+        if counts is None:
+            return  # a view transformer without Gaussians (LSS), or nothing logged
+        retained, total = counts
+        batch = batch_size(data_batch)
         self._sums[0] += retained / max(total, 1.0)
         self._sums[1] += retained / batch
         self._sums[2] += total / batch

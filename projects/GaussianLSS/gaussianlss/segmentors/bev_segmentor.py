@@ -19,6 +19,7 @@ from mmdet3d.registry import MODELS
 from torch import Tensor
 
 from ..camera_bev_base import CameraBEVBase
+from ..structures import ViewTransformAux
 
 __all__ = ['GaussianLSSSegmentor']
 
@@ -56,18 +57,27 @@ class GaussianLSSSegmentor(CameraBEVBase):
         self.train_cfg = train_cfg
         self.test_cfg = test_cfg
 
-    def extract_feat(self, batch_inputs_dict: dict, batch_data_samples: Sequence) -> Tensor:
-        """Decoded BEV features (B, C_dec, H_bev, W_bev) of a batch."""
-        bev = self.extract_bev_feat(batch_inputs_dict, batch_data_samples)
+    def extract_feat(self, batch_inputs_dict: dict,
+                     batch_data_samples: Sequence) -> tuple[Tensor, ViewTransformAux]:
+        """Decoded BEV features (B, C_dec, H_bev, W_bev) of a batch and the view
+        transformer's aux."""
+        bev, aux = self.extract_bev_feat(batch_inputs_dict, batch_data_samples)
         if self.bev_decoder is not None:
             bev = self.bev_decoder(bev)
-        return bev
+        return bev, aux
+
+    def head_forward(self, batch_inputs_dict: dict, batch_data_samples: Sequence | None
+                     ) -> tuple[dict[str, Tensor], ViewTransformAux]:
+        """Head logits (see ``GaussianLSSBEVSegHead.forward``) and the view transformer's
+        aux."""
+        samples = self._check_samples(batch_data_samples)
+        feats, aux = self.extract_feat(batch_inputs_dict, samples)
+        return self.bev_head(feats), aux
 
     def _forward(self, batch_inputs_dict: dict, batch_data_samples: Sequence | None = None,
                  **kwargs) -> dict[str, Tensor]:
         """Head logits (see ``GaussianLSSBEVSegHead.forward``)."""
-        samples = self._check_samples(batch_data_samples)
-        return self.bev_head(self.extract_feat(batch_inputs_dict, samples))
+        return self.head_forward(batch_inputs_dict, batch_data_samples)[0]
 
     # -- modes ------------------------------------------------------------------------------
     def loss(self, batch_inputs_dict: dict, batch_data_samples: Sequence,
@@ -76,16 +86,21 @@ class GaussianLSSSegmentor(CameraBEVBase):
 
         Keys without ``loss`` (e.g. ``vt_retained_fraction``) are logged, not optimised.
         """
-        preds = self._forward(batch_inputs_dict, batch_data_samples)
+        preds, aux = self.head_forward(batch_inputs_dict, batch_data_samples)
         losses = self.bev_head.loss(preds, batch_data_samples)
-        losses.update(self.depth_losses(batch_data_samples))
-        losses.update(self.view_transform_log_values(next(iter(losses.values())).device))
+        losses.update(self.depth_losses(aux, batch_data_samples))
+        losses.update(self.view_transform_log_values(aux, next(iter(losses.values())).device))
         return losses
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: Sequence,
                 **kwargs) -> Sequence:
         """Data samples with ``pred_bev`` (probabilities; see the module docstring)."""
-        preds = self._forward(batch_inputs_dict, batch_data_samples)
+        return self.predict_with_aux(batch_inputs_dict, batch_data_samples)[0]
+
+    def predict_with_aux(self, batch_inputs_dict: dict, batch_data_samples: Sequence
+                         ) -> tuple[Sequence, ViewTransformAux]:
+        """:meth:`predict`'s data samples and the view transformer's aux of the forward."""
+        preds, aux = self.head_forward(batch_inputs_dict, batch_data_samples)
         for sample, pred in zip(batch_data_samples, self.bev_head.predict(preds)):
             sample.pred_bev = pred
-        return batch_data_samples
+        return batch_data_samples, aux

@@ -7,8 +7,10 @@
 * :mod:`.camera_geometry` — the pixel grid, rays and the exact inverse of the camera model
   (image and BEV augmentation included), shared by both.
 
-Both take mmdet3d BEVFusion's ``view_transform`` arguments and are registered in mmdet3d's
-``MODELS``.
+Both share :class:`.common.ViewTransformBase`'s call, ``bev, aux = transform(img_feats,
+cameras)`` (a :class:`..structures.ViewTransformResult`: the BEV map and a
+:class:`..structures.ViewTransformAux`), take mmdet3d BEVFusion's ``view_transform`` call
+through ``forward_bevfusion`` and are registered in mmdet3d's ``MODELS``.
 """
 from . import camera_geometry
 from .gaussian_lss import GaussianLSSTransform

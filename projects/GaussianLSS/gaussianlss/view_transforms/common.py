@@ -1,13 +1,25 @@
-"""What both view transformers share: inputs, conv branches, BEV scales, fusion.
+"""What both view transformers share: the forward, inputs, conv branches, BEV scales, fusion.
 
-The transformers follow the call of mmdet3d's BEVFusion::
+The contract of every view transformer of the plugin (:class:`ViewTransformBase`)::
+
+    bev, aux = view_transform(img_feats, cameras)   # a ViewTransformResult
+
+with ``img_feats`` (Tensor[B, N, C_in, fH, fW]), ``cameras`` the batch's
+:class:`..structures.CameraInputs` and the result a :class:`..structures.ViewTransformResult`:
+the BEV map and a :class:`..structures.ViewTransformAux` (depth distribution, opacity,
+counts, the depth logits for the depth loss). :meth:`ViewTransformBase.forward` is shared:
+it checks the inputs, builds the rays of the feature pixels, lets the subclass lift the
+features to one BEV map per scale (:meth:`ViewTransformBase.lift`, the one step that
+differs), fuses the scales, runs the optional ``bev_convs`` and lays the grid out.
+
+mmdet3d BEVFusion calls its view transformer as::
 
     view_transform(img_feats, points, lidar2image, camera_intrinsics, camera2lidar,
                    img_aug_matrix, lidar_aug_matrix, metas)
 
-and also take ``cameras=``:class:`..structures.CameraInputs` instead of the matrices (what
-this project's models pass). :meth:`ViewTransformBase.prepare_inputs` checks the features
-and turns either form into the rays of the feature pixels.
+and expects the BEV alone; :meth:`ViewTransformBase.forward_bevfusion` is that call (the
+adapter ``GaussianLSSBEVFusionCamera`` uses): it builds the ``CameraInputs`` from the tensors
+(:meth:`..structures.CameraInputs.from_tensors`) and returns ``forward(...).bev``.
 """
 from __future__ import annotations
 
@@ -20,7 +32,7 @@ from mmcv.cnn import ConvModule
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ..structures import CameraInputs, ViewTransformAux, metainfo_dicts
+from ..structures import CameraInputs, ViewTransformAux, ViewTransformResult
 from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
 from .camera_geometry import CameraRays, camera_rays, resolve_feature_stride
 
@@ -237,7 +249,11 @@ class MultiScaleFusion(nn.Module):
 
 
 class ViewTransformBase(BaseModule):
-    """Shared configuration and input handling of the view transformers.
+    """The shared forward, configuration and input handling of the view transformers.
+
+    ``forward(img_feats, cameras) -> ViewTransformResult(bev, aux)``; a subclass implements
+    :meth:`lift` (image features and rays -> one BEV map per scale of ``bev_scales`` and the
+    aux) and its own branches. :meth:`forward_bevfusion` takes mmdet3d BEVFusion's call.
 
     Args:
         in_channels: channels ``C_in`` of the image features.
@@ -315,8 +331,78 @@ class ViewTransformBase(BaseModule):
         # None: no module is registered, so the default has the parameters it always had
         self.bev_convs = None if bev_convs is None else \
             make_bev_convs(out_channels, bev_convs, self.norm_cfg)
-        # what the last forward kept (typed; None before the first forward)
-        self.last_aux: ViewTransformAux | None = None
+
+    # ---------------------------------------------------------------- the forward
+    def forward(self, img_feats: Tensor, cameras: CameraInputs) -> ViewTransformResult:
+        """Lift multi-view image features to a BEV feature map.
+
+        Args:
+            img_feats (Tensor[B, N, C_in, fH, fW]): image features.
+            cameras: the batch's :class:`..structures.CameraInputs` (B samples of N views;
+                from the data samples with :meth:`..structures.CameraInputs.from_metainfo`).
+                Their ``image_size`` sets the feature stride when neither ``image_size`` nor
+                ``feature_stride`` is configured.
+
+        Returns:
+            :class:`..structures.ViewTransformResult`: ``bev`` (Tensor[B, out_channels, H, W],
+            the finest grid of ``bev_scales``; (B, C, W, H) with ``bev_layout='xy'``) and
+            ``aux`` (:class:`..structures.ViewTransformAux`, its ``depth_logits`` with their
+            graph).
+        """
+        x, rays = self.prepare_inputs(img_feats, cameras)
+        maps, aux = self.lift(x, rays)
+        bev = self.post_render(self.fusion(maps))
+        return ViewTransformResult(self.to_output_layout(bev), aux)
+
+    def lift(self, x: Tensor, rays: CameraRays) -> tuple[list[Tensor], ViewTransformAux]:
+        """The subclass's step: features and rays -> per-scale BEV maps and the aux.
+
+        Args:
+            x (Tensor[B, N, C_in, fH, fW]): the checked image features.
+            rays: the rays of their pixels (float32, :meth:`rays`).
+
+        Returns:
+            One Tensor[B, out_channels, H_s, W_s] per grid of ``bev_sizes`` (in that order,
+            rows along y) and the :class:`..structures.ViewTransformAux` of the forward
+            (``depth_logits`` not detached).
+        """
+        raise NotImplementedError(f'{type(self).__name__} must implement lift(x, rays)')
+
+    def forward_bevfusion(self, img_feats: Tensor, points: Any = None,
+                          lidar2image: Tensor | None = None,
+                          camera_intrinsics: Tensor | None = None,
+                          camera2lidar: Tensor | None = None,
+                          img_aug_matrix: Tensor | None = None,
+                          lidar_aug_matrix: Tensor | None = None,
+                          metas: Any = None) -> Tensor:
+        """mmdet3d BEVFusion's ``view_transform`` call: the BEV map alone.
+
+        The cameras are built from the tensors (:meth:`..structures.CameraInputs.from_tensors`:
+        the matrices are converted to float64 there, whatever their dtype) and the rest is
+        :meth:`forward`.
+
+        Args:
+            img_feats (Tensor[B, N, C_in, fH, fW]): image features.
+            points: unused (BEVFusion passes the LiDAR points).
+            lidar2image (Tensor[B, N, 4, 4]): ``cam2img @ lidar2cam``; None: from
+                ``camera_intrinsics`` + ``camera2lidar``.
+            camera_intrinsics (Tensor[B, N, 4, 4]): ``cam2img``, used only without
+                ``lidar2image``.
+            camera2lidar (Tensor[B, N, 4, 4]): used only without ``lidar2image``.
+            img_aug_matrix (Tensor[B, N, 4, 4]): image augmentation (BEVFusion layout),
+                required.
+            lidar_aug_matrix (Tensor[B, 4, 4]): BEV augmentation; None: the identity.
+            metas (list[dict]): per-sample metainfo (or data samples), read for the input size
+                (``pad_shape``/``img_shape``) only.
+
+        Returns:
+            Tensor[B, out_channels, H, W]: ``forward(...).bev``.
+        """
+        b, n = self._check_features(img_feats)
+        cameras = CameraInputs.from_tensors(b, n, img_feats.device, lidar2image,
+                                            camera_intrinsics, camera2lidar, img_aug_matrix,
+                                            lidar_aug_matrix, metas)
+        return self(img_feats, cameras).bev
 
     def post_render(self, bev: Tensor) -> Tensor:
         """The ``bev_convs`` on the fused (B, C, H_y, W_x) map (identity without them)."""
@@ -336,21 +422,8 @@ class ViewTransformBase(BaseModule):
         self.fusion.reset_parameters()
 
     # ---------------------------------------------------------------- input handling
-    def prepare_inputs(self, img_feats: Tensor, lidar2image: Tensor | None,
-                       camera_intrinsics: Tensor | None, camera2lidar: Tensor | None,
-                       img_aug_matrix: Tensor | None, lidar_aug_matrix: Tensor | None,
-                       metas: Any, cameras: CameraInputs | None = None
-                       ) -> tuple[Tensor, CameraRays]:
-        """The checked features and the rays of their pixels.
-
-        The cameras come from ``cameras`` when given (what the models pass), else from the
-        BEVFusion tensors when ``lidar2image`` or ``camera_intrinsics`` is given, else from
-        ``metas`` (:meth:`CameraInputs.from_metainfo`).
-
-        Returns:
-            ``x`` (Tensor[B, N, C_in, fH, fW]) and the :class:`CameraRays` of its pixels
-            (float32).
-        """
+    def _check_features(self, img_feats: Any) -> tuple[int, int]:
+        """``(B, N)`` of checked (B, N, C_in, fH, fW) image features."""
         if not isinstance(img_feats, Tensor) or img_feats.dim() != 5:
             got = tuple(img_feats.shape) if isinstance(img_feats, Tensor) else \
                 type(img_feats).__name__
@@ -358,19 +431,26 @@ class ViewTransformBase(BaseModule):
         b, n, c = img_feats.shape[:3]
         if c != self.in_channels:
             raise ValueError(f'img_feats has {c} channels, in_channels is {self.in_channels}')
-        if cameras is None:
-            if lidar2image is not None or camera_intrinsics is not None:
-                cameras = CameraInputs.from_tensors(
-                    b, n, img_feats.device, lidar2image, camera_intrinsics, camera2lidar,
-                    img_aug_matrix, lidar_aug_matrix, metas)
-            elif metas is not None:
-                if len(metainfo_dicts(metas)) != b:
-                    raise ValueError(f'metas has {len(metainfo_dicts(metas))} entries for a '
-                                     f'batch of {b}')
-                cameras = CameraInputs.from_metainfo(metas, n, img_feats.device)
-            else:
-                raise ValueError('give the cameras: cameras=CameraInputs, the BEVFusion '
-                                 'matrices (lidar2image, img_aug_matrix, ...) or metas')
+        return int(b), int(n)
+
+    def prepare_inputs(self, img_feats: Tensor, cameras: CameraInputs
+                       ) -> tuple[Tensor, CameraRays]:
+        """The checked features and the rays of their pixels.
+
+        Returns:
+            ``x`` (Tensor[B, N, C_in, fH, fW]) and the :class:`CameraRays` of its pixels
+            (float32).
+
+        Raises:
+            ValueError: features that are not (B, N, C_in, fH, fW), or cameras of another
+                batch or number of views.
+            TypeError: ``cameras`` is not a :class:`..structures.CameraInputs`.
+        """
+        b, n = self._check_features(img_feats)
+        if not isinstance(cameras, CameraInputs):
+            raise TypeError(f'cameras must be a CameraInputs (CameraInputs.from_metainfo('
+                            f'metas, num_views, device); BEVFusion\'s tensors go through '
+                            f'forward_bevfusion), got {type(cameras).__name__}')
         if (cameras.batch_size, cameras.num_views) != (b, n):
             raise ValueError(f'the cameras are for {cameras.batch_size} samples of '
                              f'{cameras.num_views} views, img_feats has {b} of {n}')
@@ -379,7 +459,8 @@ class ViewTransformBase(BaseModule):
     def rays(self, feature_size: Sequence[int], cameras: CameraInputs) -> CameraRays:
         """float32 rays through the centres of the ``(fH, fW)`` feature pixels of every view;
         the stride is ``feature_stride``, else ``image_size``, else the cameras' input size
-        over the feature size."""
+        over the feature size. The matrices are combined in float64
+        (:func:`.camera_geometry.camera_rays`), whatever their dtype."""
         image_size = self.image_size if self.image_size is not None or \
             self.feature_stride is not None else cameras.image_size
         stride = resolve_feature_stride(feature_size, image_size, self.feature_stride)

@@ -44,7 +44,7 @@ from torch import Tensor, nn
 
 from gaussianlss_ops import rasterize_bev_gaussians
 from .camera_geometry import CameraRays, bev_pixels_per_metre
-from ..structures import CameraInputs, ViewTransformAux
+from ..structures import ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
 __all__ = ['GaussianLSSTransform', 'depth_moments', 'point_set_gaussians', 'ray_gaussians',
@@ -311,12 +311,15 @@ class GaussianLSSTransform(ViewTransformBase):
         conv_init: ``'mmcv'`` (default) or ``'pytorch'`` (the authors' initialisation of the
             branches, bottlenecks and ``bev_convs``); see :class:`.common.ViewTransformBase`.
 
-    Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` is a
-    :class:`..structures.ViewTransformAux` (detached): ``opacity``, ``depth``, ``depth_mean``,
-    ``depth_var`` (the variance along the ray the Gaussians were built from: the
-    distribution's, or ``s^2`` with ``spread='predicted'``), the retained-Gaussian counts;
-    with ``spread='predicted'`` also ``depth_extent`` (``s``, metres) and
-    ``depth_var_distribution`` (the distribution's variance, not used for splatting).
+    Call: ``bev, aux = transform(img_feats, cameras)``
+    (:meth:`.common.ViewTransformBase.forward`; BEVFusion's call:
+    :meth:`.common.ViewTransformBase.forward_bevfusion`). ``aux`` is a
+    :class:`..structures.ViewTransformAux`: ``depth_logits`` (with their graph), and detached
+    ``opacity``, ``depth``, ``depth_mean``, ``depth_var`` (the variance along the ray the
+    Gaussians were built from: the distribution's, or ``s^2`` with ``spread='predicted'``),
+    the retained-Gaussian counts; with ``spread='predicted'`` also ``depth_extent`` (``s``,
+    metres) and ``depth_var_distribution`` (the distribution's variance, not used for
+    splatting).
     """
 
     SPREADS = ('uncertainty', 'predicted')
@@ -480,8 +483,9 @@ class GaussianLSSTransform(ViewTransformBase):
                 opacity.unflatten(0, (b, n)).squeeze(2), extent.unflatten(0, (b, n)))
 
     def splat(self, features: Tensor, depth_probs: Tensor, opacity: Tensor,
-              rays: CameraRays, extent: Tensor | None = None) -> Tensor:
-        """Gaussians from the predictions, splatted at every scale and fused.
+              rays: CameraRays, extent: Tensor | None = None
+              ) -> tuple[list[Tensor], ViewTransformAux]:
+        """Gaussians from the predictions, splatted at every scale.
 
         Args:
             features (Tensor[B, N, C, fH, fW]): per-pixel features.
@@ -493,7 +497,9 @@ class GaussianLSSTransform(ViewTransformBase):
                 not accepted otherwise.
 
         Returns:
-            Tensor[B, C, H, W] on the finest grid; fills ``self.last_aux``.
+            ``maps``: one render Tensor[B, C, H_s, W_s] per grid of ``bev_sizes`` (fused by
+            ``self.fusion``), and the :class:`..structures.ViewTransformAux` of the Gaussians
+            (detached; :meth:`lift` adds the depth logits).
         """
         b, n, c, f_h, f_w = features.shape
         # the op runs in float32/64; under autocast the branches may hand us half precision
@@ -530,56 +536,34 @@ class GaussianLSSTransform(ViewTransformBase):
                 covs.reshape(-1, 3).index_select(0, idx).contiguous(),
                 feats.contiguous(), opac_k.contiguous(), batch_ids, b, size[0], size[1],
                 self.blend))
-        out = self.fusion(maps)
 
         total = keep.numel()
         retained = int(idx.numel())
-        self.last_aux = ViewTransformAux(
+        aux = ViewTransformAux(
             opacity=opac.detach(), depth_mean=mean.detach(), depth_var=var.detach(),
             depth=probs.detach(), num_gaussians=total, num_gaussians_retained=retained,
             num_gaussians_retained_per_sample=keep.view(b, -1).sum(1).detach(),
             retained_fraction=retained / max(total, 1))
         if dist_var is not None:
-            self.last_aux.depth_extent = var.sqrt().detach()
-            self.last_aux.depth_var_distribution = dist_var.detach()
-        return out
+            aux.depth_extent = var.sqrt().detach()
+            aux.depth_var_distribution = dist_var.detach()
+        return maps, aux
 
-    def forward(self, img_feats: Any, points: Any = None, lidar2image: Tensor | None = None,
-                camera_intrinsics: Tensor | None = None, camera2lidar: Tensor | None = None,
-                img_aug_matrix: Tensor | None = None, lidar_aug_matrix: Tensor | None = None,
-                metas: Any = None, cameras: CameraInputs | None = None, **kwargs) -> Tensor:
-        """Lift multi-view image features to a BEV feature map.
-
-        The argument order is mmdet3d BEVFusion's ``view_transform`` call, so this module can
-        replace its ``LSSTransform``.
+    def lift(self, x: Tensor, rays: CameraRays) -> tuple[list[Tensor], ViewTransformAux]:
+        """The branches, the embeddings and the splatting: one render per scale and the aux
+        (:meth:`.common.ViewTransformBase.lift`; the shared forward fuses the renders).
 
         Args:
-            img_feats (Tensor[B, N, C_in, fH, fW]): image features.
-            points: unused (BEVFusion passes the LiDAR points).
-            lidar2image (Tensor[B, N, 4, 4]): ``cam2img @ lidar2cam``; None: from
-                ``camera_intrinsics`` + ``camera2lidar``.
-            camera_intrinsics (Tensor[B, N, 4, 4]): ``cam2img``, used only without
-                ``lidar2image``.
-            camera2lidar (Tensor[B, N, 4, 4]): used only without ``lidar2image``.
-            img_aug_matrix (Tensor[B, N, 4, 4]): image augmentation (BEVFusion layout),
-                required with the matrices.
-            lidar_aug_matrix (Tensor[B, 4, 4]): BEV augmentation; None: the identity.
-            metas (list[dict]): per-sample metainfo (or data samples): the input size
-                (``pad_shape``/``img_shape``) when ``image_size``/``feature_stride`` are not
-                configured, and the cameras when neither ``cameras`` nor the matrices are
-                given (:meth:`..structures.CameraInputs.from_metainfo`).
-            cameras: the batch's :class:`..structures.CameraInputs` (what the models pass);
-                the matrices are then not read.
+            x (Tensor[B, N, C_in, fH, fW]): image features.
+            rays: the rays of their pixels.
 
         Returns:
-            Tensor[B, out_channels, H, W], the finest grid of ``bev_scales`` (transposed to
-            (B, C, W, H) with ``bev_layout='xy'``).
+            The renders of :meth:`splat` and its aux with ``depth_logits``
+            (Tensor[B, N, D, fH, fW], not detached: what a depth loss trains).
         """
-        x, rays = self.prepare_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
-                                      img_aug_matrix, lidar_aug_matrix, metas, cameras)
         feats, logits, opacity, *extent = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
         feats = self.embed(feats, probs, rays)
-        bev = self.splat(feats, probs, opacity, rays, *extent)
-        self.last_aux.depth_logits = logits
-        return self.to_output_layout(self.post_render(bev))
+        maps, aux = self.splat(feats, probs, opacity, rays, *extent)
+        aux.depth_logits = logits
+        return maps, aux

@@ -21,7 +21,7 @@ from mmdet3d.registry import MODELS
 from torch import Tensor
 
 from .camera_geometry import CameraRays, metric_to_bev_pixels
-from ..structures import CameraInputs, ViewTransformAux
+from ..structures import ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
 __all__ = ['LSSBaselineTransform', 'lss_bev_indices']
@@ -81,8 +81,11 @@ class LSSBaselineTransform(ViewTransformBase):
             transformer type); GaussianLSS's embeddings are added to the per-pixel Gaussian
             features, which LSS does not have, so anything else raises a ValueError.
 
-    After a forward ``self.last_aux`` is a :class:`..structures.ViewTransformAux` (detached)
-    with ``depth`` (B, N, D, fH, fW) probabilities, ``depth_mean`` (B, N, fH, fW),
+    Call: ``bev, aux = transform(img_feats, cameras)``
+    (:meth:`.common.ViewTransformBase.forward`; BEVFusion's call:
+    :meth:`.common.ViewTransformBase.forward_bevfusion`). ``aux`` is a
+    :class:`..structures.ViewTransformAux` with ``depth_logits`` (with their graph) and,
+    detached, ``depth`` (B, N, D, fH, fW) probabilities, ``depth_mean`` (B, N, fH, fW),
     ``num_points`` (all lifted points) and ``num_points_kept`` (those inside the finest grid
     and ``z_range``).
     """
@@ -129,7 +132,8 @@ class LSSBaselineTransform(ViewTransformBase):
         y = self.depthnet(x.flatten(0, 1)).unflatten(0, (b, n))
         return y[:, :, :self.num_depth_bins], y[:, :, self.num_depth_bins:]
 
-    def pool(self, depth_probs: Tensor, context: Tensor, rays: CameraRays) -> Tensor:
+    def pool(self, depth_probs: Tensor, context: Tensor, rays: CameraRays
+             ) -> tuple[list[Tensor], ViewTransformAux]:
         """Lift ``p_i f`` to the bins' points and sum-pool them per BEV cell and scale.
 
         Args:
@@ -138,7 +142,9 @@ class LSSBaselineTransform(ViewTransformBase):
             rays: the pixels' rays.
 
         Returns:
-            Tensor[B, C, H, W] on the finest grid; fills ``self.last_aux``.
+            ``maps``: one Tensor[B, C, H_s, W_s] per grid of ``bev_sizes`` (fused by
+            ``self.fusion``), and the :class:`..structures.ViewTransformAux` of the lifting
+            (detached; :meth:`lift` adds the depth logits).
         """
         b, n, d, f_h, f_w = depth_probs.shape
         c = context.shape[2]
@@ -160,27 +166,26 @@ class LSSBaselineTransform(ViewTransformBase):
             maps.append(out.view(b, size[0], size[1], c).permute(0, 3, 1, 2).contiguous())
             if size == self.output_size:
                 kept_finest = int(sel.numel())
-        out = self.fusion(maps)
         mean = (probs * self.depth_bins.to(dtype).view(1, 1, -1, 1, 1)).sum(2)
-        self.last_aux = ViewTransformAux(depth=probs.detach(), depth_mean=mean.detach(),
-                                         num_points=int(pts.shape[:-1].numel()),
-                                         num_points_kept=kept_finest)
-        return out
+        aux = ViewTransformAux(depth=probs.detach(), depth_mean=mean.detach(),
+                               num_points=int(pts.shape[:-1].numel()),
+                               num_points_kept=kept_finest)
+        return maps, aux
 
-    def forward(self, img_feats: Any, points: Any = None, lidar2image: Tensor | None = None,
-                camera_intrinsics: Tensor | None = None, camera2lidar: Tensor | None = None,
-                img_aug_matrix: Tensor | None = None, lidar_aug_matrix: Tensor | None = None,
-                metas: Any = None, cameras: CameraInputs | None = None, **kwargs) -> Tensor:
-        """Lift multi-view image features to BEV; arguments as
-        :meth:`.GaussianLSSTransform.forward`.
+    def lift(self, x: Tensor, rays: CameraRays) -> tuple[list[Tensor], ViewTransformAux]:
+        """The depth/context branch and the pooling: one map per scale and the aux
+        (:meth:`.common.ViewTransformBase.lift`; the shared forward fuses the maps).
+
+        Args:
+            x (Tensor[B, N, C_in, fH, fW]): image features.
+            rays: the rays of their pixels.
 
         Returns:
-            Tensor[B, out_channels, H, W] (transposed with ``bev_layout='xy'``).
+            The maps of :meth:`pool` and its aux with ``depth_logits``
+            (Tensor[B, N, D, fH, fW], not detached: what a depth loss trains).
         """
-        x, rays = self.prepare_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
-                                      img_aug_matrix, lidar_aug_matrix, metas, cameras)
         logits, ctx = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
-        bev = self.pool(probs, ctx, rays)
-        self.last_aux.depth_logits = logits
-        return self.to_output_layout(self.post_render(bev))
+        maps, aux = self.pool(probs, ctx, rays)
+        aux.depth_logits = logits
+        return maps, aux
