@@ -9,7 +9,7 @@ import torch.nn.functional as F
 from mmcv.cnn import ConvModule
 from test_gaussian_lss import SMALL, bins, small_rays
 from torch import nn
-from vt_helpers import make_metas
+from vt_helpers import cams, make_metas
 
 from projects.GaussianLSS.gaussianlss.view_transforms import (GaussianLSSTransform,
                                                               LSSBaselineTransform)
@@ -38,7 +38,7 @@ def test_default_builds_no_new_modules_and_the_same_parameters():
     assert not any(k.startswith(('ray_embed', 'pos_embed', 'bev_convs')) for k in sd_d)
     x = torch.randn(1, 2, 8, 4, 8)
     metas = make_metas(1, 2, img_aug='random', bev_aug=True)
-    assert torch.equal(default(x, metas=metas), explicit(x, metas=metas))
+    assert torch.equal(default(x, cams(metas)).bev, explicit(x, cams(metas)).bev)
 
 
 def test_authors_detector_settings_parameter_count():
@@ -76,12 +76,12 @@ def test_shapes_and_layouts():
     x = torch.randn(2, 2, 8, 4, 8)
     metas = make_metas(2, 2, img_aug='random', bev_aug=True)
     vt = GaussianLSSTransform(8, 6, bev_scales=((20, 30), ), **SMALL, **OPTS)
-    assert vt(x, metas=metas).shape == (2, 6, 20, 30)
+    assert vt(x, cams(metas)).bev.shape == (2, 6, 20, 30)
     vt = GaussianLSSTransform(8, 6, bev_scales=((20, 30), ), bev_layout='xy', **SMALL, **OPTS)
-    assert vt(x, metas=metas).shape == (2, 6, 30, 20)
+    assert vt(x, cams(metas)).bev.shape == (2, 6, 30, 20)
     vt = _small(ray_embedding=dict(hidden_channels=5))
     assert vt.ray_embed[0].out_features == 5 and vt.pos_embed is None
-    assert vt(x, metas=metas).shape == (2, 6, 20, 20)
+    assert vt(x, cams(metas)).bev.shape == (2, 6, 20, 20)
 
 
 def test_embeddings_equal_their_definition():
@@ -111,17 +111,17 @@ def test_embeddings_change_the_output_and_only_add_to_the_features():
     metas = make_metas(1, 2, img_aug='random', bev_aug=True)
     vt = _small(ray_embedding=dict(), position_embedding=dict()).eval()
     with torch.no_grad():
-        out = vt(x, metas=metas)
+        out = vt(x, cams(metas)).bev
         ray, pos = vt.ray_embed, vt.pos_embed
         vt.ray_embed = vt.pos_embed = None
-        plain = vt(x, metas=metas)
+        plain = vt(x, cams(metas)).bev
         assert not torch.allclose(out, plain, atol=1e-4)
         # zeroing the last layers makes the embeddings 0: back to the plain output
         for mlp in (ray, pos):
             mlp[2].weight.zero_()
             mlp[2].bias.zero_()
         vt.ray_embed, vt.pos_embed = ray, pos
-        torch.testing.assert_close(vt(x, metas=metas), plain)
+        torch.testing.assert_close(vt(x, cams(metas)).bev, plain)
 
 
 def test_bev_convs_run_on_the_render():
@@ -130,9 +130,9 @@ def test_bev_convs_run_on_the_render():
     vt = _small(bev_convs=(5, 3, 1)).eval()
     assert [type(m) for m in vt.bev_convs] == [ConvModule, ConvModule, nn.Conv2d]
     with torch.no_grad():
-        out = vt(x, metas=metas)
+        out = vt(x, cams(metas)).bev
         convs, vt.bev_convs = vt.bev_convs, None
-        render = vt(x, metas=metas)
+        render = vt(x, cams(metas)).bev
         torch.testing.assert_close(out, convs(render))
 
 
@@ -140,7 +140,7 @@ def test_gradients_reach_the_embeddings_and_the_bev_convs():
     x = torch.randn(1, 2, 8, 4, 8)
     metas = make_metas(1, 2, img_aug='random', bev_aug=True)
     vt = _small(**OPTS).train()
-    (vt(x, metas=metas) * torch.randn(1, 6, 20, 20)).sum().backward()
+    (vt(x, cams(metas)).bev * torch.randn(1, 6, 20, 20)).sum().backward()
     for name in ('ray_embed', 'pos_embed', 'bev_convs', 'feat_branch', 'depth_branch',
                  'opacity_branch'):
         for pname, p in getattr(vt, name).named_parameters():
@@ -163,9 +163,9 @@ def test_lss_takes_bev_convs_and_rejects_the_embeddings():
     explicit = LSSBaselineTransform(8, 6, bev_scales=(20, ), bev_convs=None, ray_embedding=None,
                                     position_embedding=None, **SMALL)
     assert plain.bev_convs is None and _trainable(plain) == _trainable(explicit)
-    assert torch.equal(plain(x, metas=metas), explicit(x, metas=metas))
+    assert torch.equal(plain(x, cams(metas)).bev, explicit(x, cams(metas)).bev)
     lss = LSSBaselineTransform(8, 6, bev_scales=(20, ), bev_convs=(7, 3), **SMALL)
-    out = lss(x, metas=metas)
+    out = lss(x, cams(metas)).bev
     assert out.shape == (1, 6, 20, 20)
     out.sum().backward()
     assert all(p.grad is not None for p in lss.bev_convs.parameters())

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 import torch
 from test_camera_geometry import expected_point
-from vt_helpers import NET_SIZE, make_metas, stack_meta
+from vt_helpers import NET_SIZE, cams, fused, make_metas, stack_meta
 
 from gaussianlss_ops import rasterize_bev_gaussians
-from projects.GaussianLSS.gaussianlss.structures import CameraInputs
+from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
+                                                          ViewTransformResult)
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
 from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
 from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import (
@@ -129,8 +130,9 @@ def test_one_hot_pixel_lands_in_the_bev_cell_of_its_3d_point(img_aug, bev_aug):
         frac = np.array([u % 1, v % 1])
         if not (0 <= u < 200 and 0 <= v < 200) or np.abs(frac - 0.5).max() > 0.45:
             continue  # outside the grid, or too close to a cell border to be unambiguous
-        out = m.splat(*one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k), rays)
-        assert m.last_aux.num_gaussians_retained == 1
+        out, aux = fused(m, m.splat(*one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k),
+                                    rays))
+        assert aux.num_gaussians_retained == 1
         peak = np.unravel_index(out[0, 0].argmax().item(), (200, 200))
         assert peak == (int(v), int(u)), (view, i, j, k, peak, (u, v))
         # only the dilation: the weight at the peak is 0.9 exp(-|d|^2 / (2 * 0.3))
@@ -165,15 +167,15 @@ def test_forward_end_to_end_puts_the_one_opaque_pixel_at_its_point():
     picks = [(1, 5, 40), (4, 20, 3)]
     for b, (view, i, j) in enumerate(picks):
         x[b, view, 0, i, j] = 1.0
-    out = m(x, metas=metas)
+    out, aux = m(x, cams(metas))
     assert out.shape == (2, 2, 200, 200)
-    assert m.last_aux.num_gaussians == 2 * n * f_h * f_w
-    assert m.last_aux.num_gaussians_retained == 2
-    assert m.last_aux.num_gaussians_retained_per_sample.tolist() == [1, 1]
-    assert m.last_aux.retained_fraction == pytest.approx(2 / (2 * n * f_h * f_w))
-    torch.testing.assert_close(m.last_aux.depth_mean,
+    assert aux.num_gaussians == 2 * n * f_h * f_w
+    assert aux.num_gaussians_retained == 2
+    assert aux.num_gaussians_retained_per_sample.tolist() == [1, 1]
+    assert aux.retained_fraction == pytest.approx(2 / (2 * n * f_h * f_w))
+    torch.testing.assert_close(aux.depth_mean,
                                torch.full((2, n, f_h, f_w), bins()[20].item()))
-    assert m.last_aux.depth_var.max() < 1e-12
+    assert aux.depth_var.max() < 1e-12
     for b, (view, i, j) in enumerate(picks):
         meta = metas[b]
         x3 = expected_point(((j + 0.5) * 8, (i + 0.5) * 8), bins()[20].item(),
@@ -190,9 +192,8 @@ def test_shapes_and_gradients_reach_every_branch():
     metas = make_metas(2, 3, img_aug='random', bev_aug=True)
     m = GaussianLSSTransform(8, 6, bev_scales=(10, 20, 40), **SMALL)
     x = torch.randn(2, 3, 8, 4, 8, requires_grad=True)
-    out = m(x, metas=metas)
+    out, aux = m(x, cams(metas))
     assert out.shape == (2, 6, 40, 40)
-    aux = m.last_aux
     assert aux.opacity.shape == aux.depth_mean.shape == aux.depth_var.shape \
         == (2, 3, 4, 8)
     assert aux.depth.shape == (2, 3, 64, 4, 8)
@@ -220,7 +221,7 @@ def test_depth_gradient_moves_the_gaussian():
     logits.requires_grad_(True)
     feats = torch.ones(1, 1, 1, 2, 2, dtype=torch.float64)
     opac = torch.full((1, 1, 2, 2), 0.5, dtype=torch.float64)
-    out = m.splat(feats, logits.softmax(2), opac, rays)
+    out, _ = fused(m, m.splat(feats, logits.softmax(2), opac, rays))
     out.sum().backward()
     assert logits.grad.abs().sum() > 0
 
@@ -230,13 +231,15 @@ def test_opacity_threshold_drops_gaussians():
     m = GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_threshold=0.5, **SMALL)
     rays = m.rays((4, 8), CameraInputs.from_metainfo(metas, 2, 'cpu'))
     opac = torch.rand(1, 2, 4, 8)
-    m.splat(torch.randn(1, 2, 2, 4, 8), torch.rand(1, 2, 64, 4, 8).softmax(2), opac, rays)
-    assert m.last_aux.num_gaussians == 64
-    assert m.last_aux.num_gaussians_retained == int((opac > 0.5).sum())
+    _, aux = m.splat(torch.randn(1, 2, 2, 4, 8), torch.rand(1, 2, 64, 4, 8).softmax(2), opac,
+                     rays)
+    assert aux.num_gaussians == 64
+    assert aux.num_gaussians_retained == int((opac > 0.5).sum())
     # everything dropped: an all-zero map
-    out = m.splat(torch.randn(1, 2, 2, 4, 8), torch.rand(1, 2, 64, 4, 8).softmax(2),
-                  torch.full((1, 2, 4, 8), 0.2), rays)
-    assert m.last_aux.num_gaussians_retained == 0 and not out.any()
+    out, aux = fused(m, m.splat(torch.randn(1, 2, 2, 4, 8),
+                                torch.rand(1, 2, 64, 4, 8).softmax(2),
+                                torch.full((1, 2, 4, 8), 0.2), rays))
+    assert aux.num_gaussians_retained == 0 and not out.any()
 
 
 @pytest.mark.parametrize('mid_channels', [16, None])
@@ -250,8 +253,7 @@ def test_opacity_prior_sets_the_initial_opacity(mid_channels):
     torch.manual_seed(0)
     m = GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_prior=0.1, **small)
     m.init_weights()
-    m(x, metas=metas)
-    retained = m.last_aux.num_gaussians_retained
+    retained = m(x, cams(metas)).aux.num_gaussians_retained
     # the bias alone moves: logit(0.1) = -2.197, every other parameter as without the prior
     last = m.opacity_branch[-1] if mid_channels else m.opacity_branch
     assert torch.allclose(last.bias, torch.tensor([-2.1972246]))
@@ -259,9 +261,8 @@ def test_opacity_prior_sets_the_initial_opacity(mid_channels):
     assert all(torch.equal(p, ref[k]) for k, p in m.named_parameters() if p is not last.bias)
     # with a 0.5 threshold the prior drops most Gaussians the default keeps
     m.opacity_threshold = default.opacity_threshold = 0.5
-    m(x, metas=metas)
-    default(x, metas=metas)
-    assert m.last_aux.num_gaussians_retained < default.last_aux.num_gaussians_retained
+    assert m(x, cams(metas)).aux.num_gaussians_retained < \
+        default(x, cams(metas)).aux.num_gaussians_retained
     assert retained == 64  # the default 0.01 threshold keeps all at 0.1
     with pytest.raises(ValueError, match='opacity_prior'):
         GaussianLSSTransform(4, 2, bev_scales=(40, ), opacity_prior=1.0, **small)
@@ -272,7 +273,7 @@ def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
     x = torch.randn(1, 2, 4, 4, 8)
     single = GaussianLSSTransform(4, 3, bev_scales=(40, ), **SMALL).eval()
     assert single.fusion.weight is None
-    out = single(x, metas=metas)
+    out = single(x, cams(metas)).bev
     rays = single.rays((4, 8), CameraInputs.from_metainfo(metas, 2, 'cpu'))
     feats, logits, opac = single.predict(x)
     mean, var = depth_moments(logits.softmax(2), single.depth_bins)
@@ -285,7 +286,7 @@ def test_single_scale_is_the_raw_render_and_multi_scale_starts_as_the_mean():
     multi = GaussianLSSTransform(4, 3, bev_scales=(10, 20, 40), **SMALL).eval()
     multi.load_state_dict(single.state_dict(), strict=False)
     multi.init_weights()  # must keep the mean initialisation of the fusion conv
-    out_m = multi(x, metas=metas)
+    out_m = multi(x, cams(metas)).bev
     maps = []
     for size in (10, 20, 40):
         means, covs = ray_gaussians_bev(rays, mean, var, 0.5, multi.bev_range, (size, size), 0.3)
@@ -320,27 +321,39 @@ def test_fusion_equals_a_1x1_conv_on_the_concatenated_upsampled_maps():
         small, size=(30, 50), mode='bilinear', align_corners=False))
 
 
-def test_metas_tensors_positional_and_flat_calls_agree():
+def test_the_bevfusion_call_agrees_with_the_cameras_call():
     metas = make_metas(2, 3, img_aug='random', bev_aug=True, seed=2)
     m = GaussianLSSTransform(4, 2, bev_scales=(20, 40), **SMALL).eval()
     x = torch.randn(2, 3, 4, 4, 8)
-    ref = m(x, metas=metas)
+    # what the models pass: the cameras built once from the metainfo
+    result = m(x, CameraInputs.from_metainfo(metas, 3, 'cpu'))
+    assert isinstance(result, ViewTransformResult) and isinstance(result.aux, ViewTransformAux)
+    ref = result.bev
     l2i, aug = stack_meta(metas, 'lidar2img'), stack_meta(metas, 'img_aug_matrix')
     laug, k = stack_meta(metas, 'lidar_aug_matrix'), stack_meta(metas, 'cam2img')
     c2l = stack_meta(metas, 'cam2lidar')
     tol = dict(rtol=1e-4, atol=1e-5)  # float32 matrices vs float64 metas
-    # mmdet3d BEVFusion's call: (x, points, lidar2image, camera_intrinsics, camera2lidar,
-    # img_aug_matrix, lidar_aug_matrix, metas)
-    torch.testing.assert_close(m(x, None, l2i, k, c2l, aug, laug, metas), ref, **tol)
-    torch.testing.assert_close(m(x, None, l2i, None, None, aug, laug, None), ref, **tol)
-    torch.testing.assert_close(m(x, camera_intrinsics=k, camera2lidar=c2l, img_aug_matrix=aug,
-                                 lidar_aug_matrix=laug), ref, **tol)
-    # what the models pass: the cameras built once from the metainfo
-    torch.testing.assert_close(m(x, cameras=CameraInputs.from_metainfo(metas, 3, 'cpu')), ref)
-    # without image_size in the constructor, the stride comes from metas' pad_shape
+    # mmdet3d BEVFusion's call (x, points, lidar2image, camera_intrinsics, camera2lidar,
+    # img_aug_matrix, lidar_aug_matrix, metas), through the adapter: the BEV alone
+    bev = m.forward_bevfusion(x, None, l2i, k, c2l, aug, laug, metas)
+    assert isinstance(bev, torch.Tensor)
+    torch.testing.assert_close(bev, ref, **tol)
+    torch.testing.assert_close(m.forward_bevfusion(x, None, l2i, None, None, aug, laug, None),
+                               ref, **tol)
+    torch.testing.assert_close(m.forward_bevfusion(x, camera_intrinsics=k, camera2lidar=c2l,
+                                                   img_aug_matrix=aug, lidar_aug_matrix=laug),
+                               ref, **tol)
+    # float64 matrices keep their dtype through the adapter (the float32 features do not
+    # round them): the same BEV, bit for bit, as the cameras of the metainfo
+    f64 = [stack_meta(metas, key, torch.float64)
+           for key in ('lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')]
+    assert torch.equal(m.forward_bevfusion(x, None, f64[0], None, None, f64[1], f64[2], metas),
+                       ref)
+    # without image_size in the constructor, the stride comes from the cameras' input size
+    # (metas' pad_shape)
     m2 = GaussianLSSTransform(4, 2, bev_scales=(20, 40), mid_channels=16, num_res_blocks=1)
     m2.load_state_dict(m.state_dict())
-    torch.testing.assert_close(m2.eval()(x, metas=metas), ref)
+    torch.testing.assert_close(m2.eval()(x, cams(metas)).bev, ref)
 
 
 def test_builds_from_the_registry():
@@ -349,7 +362,7 @@ def test_builds_from_the_registry():
                           image_size=NET_SIZE, bev_scales=(25, 50), mid_channels=8,
                           num_res_blocks=0))
     assert isinstance(m, GaussianLSSTransform)
-    assert m(torch.randn(1, 2, 4, 4, 8), metas=make_metas(1, 2)).shape == (1, 2, 50, 50)
+    assert m(torch.randn(1, 2, 4, 4, 8), cams(make_metas(1, 2))).bev.shape == (1, 2, 50, 50)
 
 
 def test_bad_input_raises_naming_the_argument():
@@ -358,37 +371,45 @@ def test_bad_input_raises_naming_the_argument():
     x = torch.randn(1, 2, 4, 4, 8)
     l2i, aug = stack_meta(metas, 'lidar2img'), stack_meta(metas, 'img_aug_matrix')
     with pytest.raises(ValueError, match='img_feats'):
-        m(torch.randn(2, 4, 4), metas=metas)
+        m(torch.randn(2, 4, 4), cams(metas))
     with pytest.raises(ValueError, match='in_channels'):
-        m(torch.randn(1, 2, 5, 4, 8), metas=metas)
+        m(torch.randn(1, 2, 5, 4, 8), cams(metas))
+    with pytest.raises(TypeError, match='cameras must be a CameraInputs'):
+        m(x, metas)
+    with pytest.raises(ValueError, match='img_feats'):
+        m.forward_bevfusion(torch.randn(2, 4, 4), None, l2i, None, None, aug, None)
     with pytest.raises(ValueError, match='lidar2image'):
-        m(x, None, l2i[..., :3, :], None, None, aug, None)
+        m.forward_bevfusion(x, None, l2i[..., :3, :], None, None, aug, None)
     with pytest.raises(ValueError, match='lidar2image'):
-        m(x, None, l2i[:, :1], None, None, aug, None)
+        m.forward_bevfusion(x, None, l2i[:, :1], None, None, aug, None)
     with pytest.raises(ValueError, match='img_aug_matrix'):
-        m(x, None, l2i, None, None, aug[0], None)
+        m.forward_bevfusion(x, None, l2i, None, None, aug[0], None)
     with pytest.raises(ValueError, match='lidar_aug_matrix'):
-        m(x, None, l2i, None, None, aug, torch.eye(4).repeat(1, 2, 1, 1))
+        m.forward_bevfusion(x, None, l2i, None, None, aug, torch.eye(4).repeat(1, 2, 1, 1))
     with pytest.raises(ValueError, match='img_aug_matrix'):
-        m(x, None, l2i, None, None, None, None)  # neither a tensor nor metas
+        m.forward_bevfusion(x, None, l2i, None, None, None, None)  # no image augmentation
+    with pytest.raises(ValueError, match='lidar2image'):
+        m.forward_bevfusion(x)  # no cameras at all
     bad = [dict(metas[0])]
     del bad[0]['img_aug_matrix']
     with pytest.raises(KeyError, match='img_aug_matrix'):
-        m(x, metas=bad)
+        m(x, cams(bad))
     bad = [{k: v for k, v in metas[0].items() if k not in ('lidar2img', 'cam2img')}]
     with pytest.raises(KeyError, match='lidar2img'):
-        m(x, metas=bad)
+        m(x, CameraInputs.from_metainfo(bad, 2, 'cpu'))
     bad = [dict(metas[0], lidar2img=metas[0]['lidar2img'][:1])]
     with pytest.raises(ValueError, match="metainfo\\['lidar2img'\\] of sample 0"):
-        m(x, metas=bad)
+        m(x, CameraInputs.from_metainfo(bad, 2, 'cpu'))
     with pytest.raises(ValueError, match='cameras are for 1 samples of 2 views'):
-        m(torch.randn(1, 3, 4, 4, 8), cameras=CameraInputs.from_metainfo(metas, 2, 'cpu'))
+        m(torch.randn(1, 3, 4, 4, 8), CameraInputs.from_metainfo(metas, 2, 'cpu'))
+    with pytest.raises(ValueError, match='cameras are for 2 samples of 2 views'):
+        m(x, cams(metas * 2))
     with pytest.raises(ValueError, match='metas has 2 entries'):
-        m(x, metas=metas * 2)
+        m.forward_bevfusion(x, None, l2i, None, None, aug, None, metas * 2)
     no_size = GaussianLSSTransform(4, 2, bev_scales=(20, ), mid_channels=8, num_res_blocks=0)
     bad = [{k: v for k, v in metas[0].items() if k not in ('img_shape', 'pad_shape')}]
     with pytest.raises(ValueError, match='image_size'):
-        no_size(x, metas=bad)
+        no_size(x, cams(bad))
     for kw in (dict(error_tolerance=0), dict(cov_dilation=0), dict(opacity_threshold=1.0),
                dict(blend='max'), dict(bev_scales=()), dict(depth_range=(0, 10)),
                dict(multi_scale_fusion='attention'), dict(num_depth_bins=0)):
@@ -406,7 +427,7 @@ def test_bev_layout_xy_is_the_transposed_grid_for_bevfusion_heads():
     yx = one_pixel_module(bev_scales=((100, 200), ))
     xy = one_pixel_module(bev_scales=((100, 200), ), bev_layout='xy')
     xy.load_state_dict(yx.state_dict())
-    out_yx, out_xy = yx(x, metas=metas), xy(x, metas=metas)
+    out_yx, out_xy = yx(x, cams(metas)).bev, xy(x, cams(metas)).bev
     assert out_yx.shape == (1, 2, 100, 200) and out_xy.shape == (1, 2, 200, 100)
     torch.testing.assert_close(out_xy, out_yx.transpose(-1, -2))
     r, c = np.unravel_index(out_yx[0, 0].argmax().item(), (100, 200))
@@ -456,7 +477,7 @@ def _run_recorded(m, x, metas, monkeypatch, detach_means=False):
     monkeypatch.setattr(glss, 'rasterize_bev_gaussians', raster)
     m.zero_grad()
     x = x.detach().clone().requires_grad_(True)
-    out = m(x, metas=metas)
+    out = m(x, cams(metas)).bev
     (out * torch.linspace(-1, 1, out.numel(), dtype=out.dtype).view_as(out)).sum().backward()
     monkeypatch.setattr(glss, 'ray_gaussians_bev', orig_bev)
     monkeypatch.setattr(glss, 'rasterize_bev_gaussians', orig_raster)

@@ -6,7 +6,7 @@ import pytest
 import torch
 from test_camera_geometry import expected_point
 from test_gaussian_lss import bins, one_gaussian_inputs, small_rays
-from vt_helpers import NET_SIZE, make_metas, stack_meta
+from vt_helpers import NET_SIZE, cams, fused, make_metas, stack_meta
 
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 from projects.GaussianLSS.gaussianlss.view_transforms import (GaussianLSSTransform,
@@ -40,13 +40,14 @@ def test_one_hot_depth_feature_lands_in_the_cell_of_its_point(img_aug, bev_aug):
                 np.abs(np.array([u % 1, v % 1]) - 0.5).max() > 0.45:
             continue
         feats, probs, _ = one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k)
-        out = lss.pool(probs, feats, rays)
+        out, _ = fused(lss, lss.pool(probs, feats, rays))
         nz = out[0].abs().sum(0).nonzero().tolist()
         assert nz == [[int(v), int(u)]], (nz, (u, v))
         torch.testing.assert_close(out[0, :, int(v), int(u)],
                                    torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
         # the same cell as GaussianLSS's peak for that pixel and depth
-        g = gauss.splat(*one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k), rays)
+        g, _ = fused(gauss, gauss.splat(*one_gaussian_inputs(rays, f_h, f_w, (view, i, j), k),
+                                        rays))
         assert np.unravel_index(g[0, 0].argmax().item(), (200, 200)) == (int(v), int(u))
         checked += 1
 
@@ -57,28 +58,28 @@ def test_sum_pooling_adds_points_and_drops_those_outside():
                                z_range=None, **SMALL).double()
     ctx = torch.ones(1, 1, 1, 2, 2, dtype=torch.float64)
     probs = torch.full((1, 1, 64, 2, 2), 1 / 64, dtype=torch.float64)
-    out = lss.pool(probs, ctx, rays)
+    out, aux = fused(lss, lss.pool(probs, ctx, rays))
     pts = rays.points(lss.depth_bins.double())
     inside = ((pts[..., 0].abs() < 10) & (pts[..., 1].abs() < 10)).sum().item()
     # total mass = (number of points inside) / 64, each of the 4 pixels has mass 1 in all
     torch.testing.assert_close(out.sum(), torch.tensor(inside / 64, dtype=torch.float64))
     assert 0 < inside < 4 * 64
-    assert lss.last_aux.num_points == 4 * 64
-    assert lss.last_aux.num_points_kept == inside
+    assert aux.num_points == 4 * 64
+    assert aux.num_points_kept == inside
     # a height slab below every point drops them all
     low = LSSBaselineTransform(4, 1, bev_range=(-10, -10, 10, 10), bev_scales=(4, ),
                                z_range=(-100.0, -99.0), **SMALL).double()
-    assert not low.pool(probs, ctx, rays).any()
+    assert not fused(low, low.pool(probs, ctx, rays))[0].any()
 
 
 def test_shapes_gradients_and_call_forms():
     metas = make_metas(2, 3, img_aug='random', bev_aug=True, seed=3)
     m = LSSBaselineTransform(8, 5, bev_scales=(20, 40), **SMALL)
     x = torch.randn(2, 3, 8, 4, 8, requires_grad=True)
-    out = m(x, metas=metas)
+    out, aux = m(x, cams(metas))
     assert out.shape == (2, 5, 40, 40)
-    assert m.last_aux.depth.shape == (2, 3, 64, 4, 8)
-    assert m.last_aux.depth_mean.shape == (2, 3, 4, 8)
+    assert aux.depth.shape == (2, 3, 64, 4, 8)
+    assert aux.depth_mean.shape == (2, 3, 4, 8)
     (out * torch.randn_like(out)).sum().backward()
     assert m.depthnet[0].conv.weight.grad.abs().sum() > 0
     assert m.depthnet[-1].weight.grad[:64].abs().sum() > 0  # depth logits
@@ -86,17 +87,22 @@ def test_shapes_gradients_and_call_forms():
     assert x.grad.abs().sum() > 0
     m.eval()
     with torch.no_grad():
-        ref = m(x, metas=metas)
+        ref = m(x, cams(metas)).bev
         l2i, aug = stack_meta(metas, 'lidar2img'), stack_meta(metas, 'img_aug_matrix')
         laug = stack_meta(metas, 'lidar_aug_matrix')
         k, c2l = stack_meta(metas, 'cam2img'), stack_meta(metas, 'cam2lidar')
         # points exactly on a cell border may flip cells between float32 and float64
         # matrices, so compare the total and most cells
-        got = m(x, None, l2i, k, c2l, aug, laug, metas)
+        got = m.forward_bevfusion(x, None, l2i, k, c2l, aug, laug, metas)
         torch.testing.assert_close(got.sum(), ref.sum(), rtol=1e-3, atol=1e-3)
         assert ((got - ref).abs() > 1e-4).float().mean() < 0.01
         cameras = CameraInputs.from_metainfo(metas, x.shape[1], 'cpu')
-        torch.testing.assert_close(m(x, cameras=cameras), ref)
+        torch.testing.assert_close(m(x, cameras).bev, ref)
+        # float64 matrices through the adapter: the cameras' BEV, bit for bit
+        f64 = [stack_meta(metas, key, torch.float64)
+               for key in ('lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')]
+        assert torch.equal(m.forward_bevfusion(x, None, f64[0], None, None, f64[1], f64[2]),
+                           ref)
 
 
 def test_single_conv_branch_is_bevfusions_depthnet():
@@ -106,17 +112,19 @@ def test_single_conv_branch_is_bevfusions_depthnet():
     built = MODELS.build(dict(type='LSSBaselineTransform', in_channels=8, out_channels=5,
                               image_size=NET_SIZE, bev_scales=(50, ), mid_channels=None,
                               num_res_blocks=0))
-    assert built(torch.randn(1, 2, 8, 4, 8), metas=make_metas(1, 2)).shape == (1, 5, 50, 50)
+    assert built(torch.randn(1, 2, 8, 4, 8), cams(make_metas(1, 2))).bev.shape == \
+        (1, 5, 50, 50)
 
 
 def test_bad_input_raises_naming_the_argument():
     metas = make_metas(1, 2)
     m = LSSBaselineTransform(4, 2, bev_scales=(20, ), **SMALL)
     with pytest.raises(ValueError, match='img_feats'):
-        m(torch.randn(1, 2, 3, 4, 4, 8), metas=metas)
+        m(torch.randn(1, 2, 3, 4, 4, 8), cams(metas))
     with pytest.raises(ValueError, match='camera_intrinsics'):
-        m(torch.randn(1, 2, 4, 4, 8), None, None, torch.eye(4).repeat(1, 3, 1, 1),
-          torch.eye(4).repeat(1, 2, 1, 1), stack_meta(metas, 'img_aug_matrix'))
+        m.forward_bevfusion(torch.randn(1, 2, 4, 4, 8), None, None,
+                            torch.eye(4).repeat(1, 3, 1, 1), torch.eye(4).repeat(1, 2, 1, 1),
+                            stack_meta(metas, 'img_aug_matrix'))
     with pytest.raises(ValueError, match='z_range'):
         LSSBaselineTransform(4, 2, z_range=(1.0, 0.0))
 
@@ -128,6 +136,6 @@ def test_bev_layout_xy_transposes_the_pooled_grid():
     xy = LSSBaselineTransform(8, 5, bev_scales=((20, 40), ), bev_layout='xy', **SMALL).eval()
     xy.load_state_dict(yx.state_dict())
     with torch.no_grad():
-        out_yx, out_xy = yx(x, metas=metas), xy(x, metas=metas)
+        out_yx, out_xy = yx(x, cams(metas)).bev, xy(x, cams(metas)).bev
     assert out_yx.shape == (1, 5, 20, 40) and out_xy.shape == (1, 5, 40, 20)
     torch.testing.assert_close(out_xy, out_yx.transpose(-1, -2))

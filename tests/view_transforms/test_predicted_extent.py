@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 from test_gaussian_lss import SMALL, bins, small_rays
-from vt_helpers import make_metas
+from vt_helpers import cams, fused, make_metas
 
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
 from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import depth_moments
@@ -37,7 +37,8 @@ def test_default_is_uncertainty_and_predicted_adds_one_output_channel():
     p_feats, p_logits, p_opac, extent = pred.predict(x)
     assert logits.shape == p_logits.shape == (1, 2, 64, 4, 8)
     assert extent.shape == p_opac.shape == (1, 2, 4, 8) and bool((extent > 0).all())
-    assert default(x, metas=metas).shape == pred(x, metas=metas).shape == (1, 6, 20, 20)
+    assert default(x, cams(metas)).bev.shape == pred(x, cams(metas)).bev.shape == \
+        (1, 6, 20, 20)
 
 
 def _same_mean_pair():
@@ -64,19 +65,20 @@ def test_predicted_spread_ignores_the_distributions_variance():
     opac = torch.full((1, 2, 4, 8), 0.6, dtype=torch.float64)
     extent = torch.rand(1, 2, 4, 8, dtype=torch.float64) * 3 + 0.5
     pred = GaussianLSSTransform(4, 3, bev_scales=(100, ), spread='predicted', **SMALL).double()
-    out_w = pred.splat(feats, wide, opac, rays, extent)
-    var_used = pred.last_aux.depth_var
-    out_n = pred.splat(feats, narrow, opac, rays, extent)
+    out_w, aux_w = fused(pred, pred.splat(feats, wide, opac, rays, extent))
+    var_used = aux_w.depth_var
+    out_n, _ = fused(pred, pred.splat(feats, narrow, opac, rays, extent))
     assert out_w.abs().sum() > 0
     torch.testing.assert_close(out_w, out_n, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(var_used, extent.square())
-    torch.testing.assert_close(pred.last_aux.depth_extent, extent)
-    assert pred.last_aux.depth_var_distribution is not None
+    torch.testing.assert_close(aux_w.depth_extent, extent)
+    assert aux_w.depth_var_distribution is not None
     unc = GaussianLSSTransform(4, 3, bev_scales=(100, ), **SMALL).double()
-    u_w, u_n = unc.splat(feats, wide, opac, rays), unc.splat(feats, narrow, opac, rays)
+    u_w, _ = fused(unc, unc.splat(feats, wide, opac, rays))
+    u_n, _ = fused(unc, unc.splat(feats, narrow, opac, rays))
     assert (u_w - u_n).abs().max() > 1e-3
     # and the extent is used: a larger extent spreads the same Gaussians out
-    out_big = pred.splat(feats, wide, opac, rays, extent * 4)
+    out_big, _ = fused(pred, pred.splat(feats, wide, opac, rays, extent * 4))
     assert (out_big - out_w).abs().max() > 1e-3
 
 
@@ -92,17 +94,16 @@ def test_predicted_spread_matches_uncertainty_when_the_extent_is_sigma():
     unc = GaussianLSSTransform(4, 3, bev_scales=(50, 100), **SMALL).double()
     pred = GaussianLSSTransform(4, 3, bev_scales=(50, 100), spread='predicted', **SMALL).double()
     pred.fusion.load_state_dict(unc.fusion.state_dict())
-    torch.testing.assert_close(pred.splat(feats, probs, opac, rays, var.sqrt()),
-                               unc.splat(feats, probs, opac, rays))
+    torch.testing.assert_close(fused(pred, pred.splat(feats, probs, opac, rays, var.sqrt()))[0],
+                               fused(unc, unc.splat(feats, probs, opac, rays))[0])
 
 
 def test_predicted_forward_backward_reaches_the_extent_channel():
     metas = make_metas(2, 3, img_aug='random', bev_aug=True)
     m = GaussianLSSTransform(8, 6, bev_scales=(10, 20, 40), spread='predicted', **SMALL)
     x = torch.randn(2, 3, 8, 4, 8, requires_grad=True)
-    out = m(x, metas=metas)
+    out, aux = m(x, cams(metas))
     assert out.shape == (2, 6, 40, 40)
-    aux = m.last_aux
     assert aux.depth_extent.shape == aux.depth_var.shape == (2, 3, 4, 8)
     torch.testing.assert_close(aux.depth_var, aux.depth_extent.square())
     (out * torch.randn_like(out)).sum().backward()
@@ -129,18 +130,18 @@ def test_extent_channel_does_not_enter_the_depth_distribution():
         m.depth_branch.bias[[10, 50]] = 0.0  # wide: bins 10 and 50
         m.opacity_branch.weight.zero_()
         m.opacity_branch.bias.fill_(1.0)
-    out_wide = m(x, metas=metas)
-    depth_wide = m.last_aux.depth.clone()
+    out_wide, aux_wide = m(x, cams(metas))
+    depth_wide = aux_wide.depth.clone()
     with torch.no_grad():
         m.depth_branch.bias[[10, 50]] = -30.0
         m.depth_branch.bias[[25, 35]] = 0.0  # narrow: bins 25 and 35, same mean
-    out_narrow = m(x, metas=metas)
+    out_narrow = m(x, cams(metas)).bev
     torch.testing.assert_close(out_wide, out_narrow, rtol=1e-9, atol=1e-12)
     with torch.no_grad():
         m.depth_branch.bias[64] = 3.0  # a larger extent
-    out_ext = m(x, metas=metas)
-    torch.testing.assert_close(m.last_aux.depth.sum(2), torch.ones_like(depth_wide.sum(2)))
-    assert not torch.equal(m.last_aux.depth, depth_wide)  # narrow, not wide
+    out_ext, aux_ext = m(x, cams(metas))
+    torch.testing.assert_close(aux_ext.depth.sum(2), torch.ones_like(depth_wide.sum(2)))
+    assert not torch.equal(aux_ext.depth, depth_wide)  # narrow, not wide
     assert (out_ext - out_narrow).abs().max() > 1e-3
 
 
@@ -169,4 +170,4 @@ def test_builds_from_the_registry_with_spread():
                           image_size=SMALL['image_size'], bev_scales=(25, ), mid_channels=8,
                           num_res_blocks=0, spread='predicted'))
     assert m.spread == 'predicted'
-    assert m(torch.randn(1, 2, 4, 4, 8), metas=make_metas(1, 2)).shape == (1, 2, 25, 25)
+    assert m(torch.randn(1, 2, 4, 4, 8), cams(make_metas(1, 2))).bev.shape == (1, 2, 25, 25)

@@ -1,4 +1,5 @@
-"""Helpers of the view-transformer tests: a synthetic nuScenes-like camera rig and metas."""
+"""Helpers of the view-transformer tests: a synthetic nuScenes-like camera rig, metas, the
+cameras of the metas, and the fused renders of ``splat``/``pool``."""
 from __future__ import annotations
 
 import math
@@ -8,6 +9,7 @@ import torch
 
 from projects.GaussianLSS.gaussianlss.datasets.geometry import (
     affine3_to_aug4, bev_aug_matrix, image_aug_affine)
+from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 
 ORIG_SIZE = (900, 1600)  # (H, W) of the raw images
 NET_SIZE = (224, 480)  # (H, W) of the network input
@@ -90,3 +92,15 @@ def make_metas(batch: int, num_views: int = 6, img_aug: str = 'fit',
 def stack_meta(metas: list[dict], key: str, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """``key`` of every sample as one (B, ...) tensor (float32, as a collated batch)."""
     return torch.as_tensor(np.stack([m[key] for m in metas]), dtype=dtype)
+
+
+def cams(metas: list[dict], device: str = 'cpu') -> CameraInputs:
+    """The :class:`CameraInputs` of metas (what the models build from the data samples)."""
+    return CameraInputs.from_metainfo(metas, len(metas[0]['lidar2img']), device)
+
+
+def fused(m, maps_and_aux) -> tuple[torch.Tensor, object]:
+    """``splat``'s / ``pool``'s per-scale maps fused by ``m`` (the map on the finest grid, as
+    the forward fuses them before ``bev_convs``) and the aux."""
+    maps, aux = maps_and_aux
+    return m.fusion(maps), aux
