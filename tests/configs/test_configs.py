@@ -132,12 +132,18 @@ def test_quickstart_model_forward_loss_predict():
     total.backward()
     assert model.img_backbone.model.stem.conv.weight.grad is not None
     model.eval()
-    with torch.no_grad():
-        out = model(**model.data_preprocessor(data, False), mode='predict')
+    # the view transformer's result (its aux) of the predict, as it returns it
+    results = []
+    handle = model.view_transform.register_forward_hook(lambda m, i, o: results.append(o))
+    try:
+        with torch.no_grad():
+            out = model(**model.data_preprocessor(data, False), mode='predict')
+    finally:
+        handle.remove()
     pred = out[0].pred_bev
     assert pred.seg.shape == (1, hb, hb) and pred.groups == ['vehicle']
     assert float(pred.seg.min()) >= 0 and float(pred.seg.max()) <= 1
-    assert model.view_transform.last_aux.opacity.shape[:2] == (1, n)
+    assert len(results) == 1 and results[0].aux.opacity.shape[:2] == (1, n)
 
 
 def test_lss_configs_differ_only_in_the_view_transform():

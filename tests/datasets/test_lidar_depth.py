@@ -160,10 +160,13 @@ def test_depth_supervision_trains_the_depth_distributions(tiny_nuscenes_root, vi
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=5e-3)
     batch = model.data_preprocessor(pseudo_collate([sample]), training=True)
-    vt = model.view_transform
+    # the aux the view transformer returns in each loss call (its depth means)
+    latest = {}
+    model.view_transform.register_forward_hook(
+        lambda m, args, out: latest.__setitem__('aux', out.aux))
 
     def abs_rel():
-        aux = vt.last_aux
+        aux = latest['aux']
         valid = (gt > 1.0) & (gt < 61.0)
         return float(((aux.depth_mean[0] - gt).abs() / gt.clamp(min=1e-3))[valid].mean())
 

@@ -217,7 +217,8 @@ def _train_batch(cfg, root: Path):
     return pseudo_collate([dataset[0]])
 
 
-def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscenes_root):
+def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscenes_root,
+                                                   monkeypatch):
     """A sample of the tiny synthetic set through BEVFusion's own train pipeline, one loss and
     backward: finite loss, every view-transformer parameter gets a gradient; the LiDAR points
     are loaded by the pipeline but no LiDAR module exists."""
@@ -231,7 +232,16 @@ def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscene
     data = model.data_preprocessor(_train_batch(cfg, tiny_nuscenes_root), True)
     assert data['inputs']['imgs'].shape[-2:] == (64, 192)
     assert len(data['data_samples'][0].gt_instances_3d) > 0  # something to learn from
-    losses = model(**data, mode='loss')
+    # what the view transformer gets and returns (upstream's call), and the aux of its lift
+    vt = model.view_transform
+    calls, lifted = [], []
+    handle = vt.register_forward_hook(lambda m, args, out: calls.append((args, out)))
+    lift = vt.lift
+    monkeypatch.setattr(vt, 'lift', lambda x, rays: lifted.append(lift(x, rays)) or lifted[-1])
+    try:
+        losses = model(**data, mode='loss')
+    finally:
+        handle.remove()
     assert {'loss_heatmap', 'layer_-1_loss_cls', 'layer_-1_loss_bbox'} <= set(losses)
     loss, _ = model.parse_losses(losses)
     assert torch.isfinite(loss), losses
@@ -241,7 +251,13 @@ def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscene
     assert vt_params and not no_grad, no_grad
     assert sum(float(p.grad.abs().sum()) for _, p in vt_params) > 0
     assert model.img_backbone.conv1.weight.grad is not None
-    assert model.view_transform.last_aux is not None  # the splatting op ran
+    # upstream's eight-argument call, the matrices in float64 (not the image dtype), the BEV
+    # alone back; behind the adapter the shared forward ran the splatting op (its counts)
+    assert len(calls) == 1 and len(calls[0][0]) == 8
+    args, bev = calls[0]
+    assert all(t.dtype == torch.float64 for t in args[2:7])
+    assert isinstance(bev, torch.Tensor) and bev.shape[-2:] == (180, 180)
+    assert len(lifted) == 1 and lifted[0][1].num_gaussians is not None
 
 
 def test_the_grid_readme_once_showed_is_rejected_with_the_reason(

@@ -124,8 +124,8 @@ def test_resolve_lidar_path_names_missing_key():
     assert du.resolve_lidar_path(dict(lidar_points=dict(lidar_path='a.bin')), '/d') == '/d/a.bin'
 
 
-def test_model_without_last_aux_is_refused():
+def test_model_without_a_view_transformer_aux_is_refused():
     import torch
 
-    with pytest.raises(AttributeError, match='view_transform with last_aux'):
+    with pytest.raises(AttributeError, match='has no predict_with_aux and view_transform'):
         du.collect_lidar_pairs(torch.nn.Linear(2, 2), [])

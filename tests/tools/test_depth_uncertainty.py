@@ -2,10 +2,10 @@
 model's rays are, hand-built predictions with known answers (AbsRel 0, 68 % coverage at
 1 sigma, AUSE of an oracle and of a shuffled uncertainty), and the CLI end to end.
 
-The hand-built predictions replace the view transformer's ``last_aux`` after its forward
-(a forward hook), at the pixels the first, ordinary pass found LiDAR points in; the tool
-then runs as it always does, so the pixel bookkeeping between the LiDAR side and the
-prediction side is part of what is tested.
+The hand-built predictions replace the aux the view transformer returns (a forward hook
+that returns its result with a hand-built aux), at the pixels the first, ordinary pass found
+LiDAR points in; the tool then runs as it always does, so the pixel bookkeeping between the
+LiDAR side and the prediction side is part of what is tested.
 """
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ import torch
 from tool_test_helpers import write_tiny_config
 
 from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
-from projects.GaussianLSS.gaussianlss.structures import CameraInputs, ViewTransformAux
+from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
+                                                          ViewTransformResult)
 from tools.analysis_tools import depth_uncertainty as du_cli
 from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
@@ -38,19 +39,20 @@ def glss(tiny_nuscenes_root, tmp_path_factory):
 
 
 def run_with_aux(glss, make_aux) -> du.PixelPairs:
-    """Collect again with ``last_aux`` replaced by ``make_aux(sample_index, target_map)``;
-    ``target_map`` (N, fH, fW) holds the first pass's LiDAR depth per pixel (NaN: none)."""
+    """Collect again with the view transformer's returned aux replaced by
+    ``make_aux(sample_index, target_map)``; ``target_map`` (N, fH, fW) holds the first pass's
+    LiDAR depth per pixel (NaN: none)."""
     first = glss['pairs']
     vt = glss['model'].view_transform
     counter = iter(range(10 ** 6))
 
     def hook(module, inputs, output):
         s = next(counter)  # batch size 1: batch index = sample index
-        n = module.last_aux.depth.shape[1]
+        n = output.aux.depth.shape[1]
         tmap = np.full((n, *first.feature_size), np.nan)
         sel = first.sample == s
         tmap[first.view[sel], first.row[sel], first.col[sel]] = first.target[sel]
-        module.last_aux = make_aux(s, tmap)
+        return ViewTransformResult(output.bev, make_aux(s, tmap))  # replaces the output
 
     handle = vt.register_forward_hook(hook)
     try:

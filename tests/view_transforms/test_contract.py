@@ -1,6 +1,7 @@
 """The view-transformer contract: ``forward(img_feats, cameras) -> ViewTransformResult(bev,
-aux)`` for both transformers, BEVFusion's call only through ``forward_bevfusion``, and nothing
-of a forward kept on a module (the transformers' nor the models')."""
+aux)`` for both transformers, BEVFusion's eight-argument call only through the adapter
+``forward_bevfusion`` (the BEV alone), and nothing of a forward kept on a module (the
+transformers' nor the models')."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -46,13 +47,15 @@ def test_forward_returns_the_typed_result_and_keeps_nothing(name):
     # nothing of the forward stays on the module
     assert _state(m) == before
     assert not any(hasattr(sub, 'last' + '_aux') for sub in m.modules())
-    # BEVFusion's call: the same BEV alone, through the adapter
+    # BEVFusion's eight-argument call: the same BEV alone, through the adapter
     with torch.no_grad():
         f64 = [stack_meta(metas, key, torch.float64)
                for key in ('lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')]
         m.eval()
         ref = m(x, cams(metas)).bev
-        bev_bf = m.forward_bevfusion(x, None, f64[0], None, None, f64[1], f64[2], metas)
+        bev_bf = m(x, None, f64[0], None, None, f64[1], f64[2], metas)
+        assert torch.equal(m.forward_bevfusion(x, None, f64[0], None, None, f64[1], f64[2],
+                                               metas), bev_bf)
     assert isinstance(bev_bf, torch.Tensor) and torch.equal(bev_bf, ref)
     assert _state(m) == before
 

@@ -334,10 +334,15 @@ def test_the_bevfusion_call_agrees_with_the_cameras_call():
     c2l = stack_meta(metas, 'cam2lidar')
     tol = dict(rtol=1e-4, atol=1e-5)  # float32 matrices vs float64 metas
     # mmdet3d BEVFusion's call (x, points, lidar2image, camera_intrinsics, camera2lidar,
-    # img_aug_matrix, lidar_aug_matrix, metas), through the adapter: the BEV alone
-    bev = m.forward_bevfusion(x, None, l2i, k, c2l, aug, laug, metas)
+    # img_aug_matrix, lidar_aug_matrix, metas), eight positional arguments: the adapter
+    # forward_bevfusion, the BEV alone
+    bev = m(x, None, l2i, k, c2l, aug, laug, metas)
     assert isinstance(bev, torch.Tensor)
     torch.testing.assert_close(bev, ref, **tol)
+    assert torch.equal(m.forward_bevfusion(x, None, l2i, k, c2l, aug, laug, metas), bev)
+    torch.testing.assert_close(m(x, None, l2i, None, None, aug, laug, None), ref, **tol)
+    # no matrices: the cameras of metas
+    assert torch.equal(m(x, None, None, None, None, None, None, metas), ref)
     torch.testing.assert_close(m.forward_bevfusion(x, None, l2i, None, None, aug, laug, None),
                                ref, **tol)
     torch.testing.assert_close(m.forward_bevfusion(x, camera_intrinsics=k, camera2lidar=c2l,
@@ -374,8 +379,12 @@ def test_bad_input_raises_naming_the_argument():
         m(torch.randn(2, 4, 4), cams(metas))
     with pytest.raises(ValueError, match='in_channels'):
         m(torch.randn(1, 2, 5, 4, 8), cams(metas))
-    with pytest.raises(TypeError, match='cameras must be a CameraInputs'):
+    with pytest.raises(TypeError, match='takes \\(img_feats, cameras: CameraInputs\\)'):
         m(x, metas)
+    with pytest.raises(TypeError, match='got a CameraInputs and 1 more'):
+        m(x, cams(metas), metas)
+    with pytest.raises(TypeError, match='cameras must be a CameraInputs'):
+        m.prepare_inputs(x, metas)
     with pytest.raises(ValueError, match='img_feats'):
         m.forward_bevfusion(torch.randn(2, 4, 4), None, l2i, None, None, aug, None)
     with pytest.raises(ValueError, match='lidar2image'):
@@ -406,6 +415,8 @@ def test_bad_input_raises_naming_the_argument():
         m(x, cams(metas * 2))
     with pytest.raises(ValueError, match='metas has 2 entries'):
         m.forward_bevfusion(x, None, l2i, None, None, aug, None, metas * 2)
+    with pytest.raises(ValueError, match='metas has 2 entries'):
+        m(x, None, None, None, None, None, None, metas * 2)
     no_size = GaussianLSSTransform(4, 2, bev_scales=(20, ), mid_channels=8, num_res_blocks=0)
     bad = [{k: v for k, v in metas[0].items() if k not in ('img_shape', 'pad_shape')}]
     with pytest.raises(ValueError, match='image_size'):

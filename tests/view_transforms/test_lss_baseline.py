@@ -93,7 +93,7 @@ def test_shapes_gradients_and_call_forms():
         k, c2l = stack_meta(metas, 'cam2img'), stack_meta(metas, 'cam2lidar')
         # points exactly on a cell border may flip cells between float32 and float64
         # matrices, so compare the total and most cells
-        got = m.forward_bevfusion(x, None, l2i, k, c2l, aug, laug, metas)
+        got = m(x, None, l2i, k, c2l, aug, laug, metas)  # BEVFusion's call: the BEV alone
         torch.testing.assert_close(got.sum(), ref.sum(), rtol=1e-3, atol=1e-3)
         assert ((got - ref).abs() > 1e-4).float().mean() < 0.01
         cameras = CameraInputs.from_metainfo(metas, x.shape[1], 'cpu')

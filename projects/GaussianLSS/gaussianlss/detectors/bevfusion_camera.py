@@ -13,14 +13,15 @@ built (``MODELS.build(None)``) or run. This subclass:
   transformer as upstream passes them (``DepthLSSTransform`` uses them; ``GaussianLSSTransform``
   ignores them).
 
-The view transformer is called with upstream's arguments (``extract_img_feat``). This
-plugin's transformers (:class:`..view_transforms.common.ViewTransformBase`) get them through
-their BEVFusion adapter ``forward_bevfusion``, which builds the
-:class:`..structures.CameraInputs` and runs the same ``forward(img_feats, cameras)`` as the
-plugin's other models, returning the BEV alone as upstream expects; in camera-only mode the
-camera matrices are then handed over in float64, as the metainfo holds them (upstream casts
-them to the image dtype, which its own transformers need). Upstream's transformers get
-upstream's call unchanged.
+The view transformer is called as upstream calls it (upstream's ``extract_img_feat``:
+``view_transform(img_feats, points, lidar2image, camera_intrinsics, camera2lidar,
+img_aug_matrix, lidar_aug_matrix, metas)``, the BEV back). This plugin's transformers
+(:class:`..view_transforms.common.ViewTransformBase`) take that call through their one
+BEVFusion adapter, ``forward_bevfusion``: it builds the :class:`..structures.CameraInputs`
+from the tensors and runs the same ``forward(img_feats, cameras)`` as the plugin's other
+models, returning the BEV alone. Camera-only, their matrices are handed over in float64, as
+the metainfo holds them; upstream's transformers get them in the image dtype, as upstream's
+``extract_feat`` builds them (its ``DepthLSSTransform`` needs that).
 
 The name: the GaussianLSS plugin's prefix + BEVFusion + Camera, the mode it adds; it is not a
 GaussianLSS-specific model (any registered view transformer with BEVFusion's call works).
@@ -160,7 +161,7 @@ class GaussianLSSBEVFusionCamera(BEVFusion):
                              "none (Pack3DDetInputs keys must include 'img')")
         imgs = imgs.contiguous()
         # this plugin's transformers build their rays in float64: the matrices keep the
-        # metainfo's float64; upstream's transformers get them in the image dtype, as upstream
+        # metainfo's float64 (not the image dtype); upstream's get the image dtype, as upstream
         ours = isinstance(self.view_transform, ViewTransformBase)
 
         def per_sample(key: str, default: np.ndarray | None = None) -> Tensor:
@@ -184,33 +185,6 @@ class GaussianLSSBEVFusionCamera(BEVFusion):
             self._check_head_input(bev, feats)
             self._grid_checked = True
         return feats
-
-    def extract_img_feat(self, x: Tensor, points: Any, lidar2image: Tensor,
-                         camera_intrinsics: Tensor, camera2lidar: Tensor,
-                         img_aug_matrix: Tensor, lidar_aug_matrix: Tensor,
-                         img_metas: Any) -> Tensor:
-        """Images -> BEV, with upstream's arguments (also what upstream's ``extract_feat``
-        calls with the LiDAR branch).
-
-        Upstream's ``extract_img_feat`` for upstream's view transformers. This plugin's get the
-        same backbone, neck and float32 autocast region as upstream's, and the call through
-        their adapter :meth:`..view_transforms.common.ViewTransformBase.forward_bevfusion`
-        (the BEV alone).
-        """
-        if not isinstance(self.view_transform, ViewTransformBase):
-            return super().extract_img_feat(x, points, lidar2image, camera_intrinsics,
-                                            camera2lidar, img_aug_matrix, lidar_aug_matrix,
-                                            img_metas)
-        b, n, c, h, w = x.size()
-        x = x.view(b * n, c, h, w).contiguous()
-        x = self.img_neck(self.img_backbone(x))
-        if not isinstance(x, Tensor):
-            x = x[0]
-        x = x.view(b, n, *x.shape[1:])
-        with torch.autocast(device_type='cuda', dtype=torch.float32):
-            return self.view_transform.forward_bevfusion(
-                x, points, lidar2image, camera_intrinsics, camera2lidar, img_aug_matrix,
-                lidar_aug_matrix, img_metas)
 
     def _check_head_input(self, bev: Tensor, feats: Sequence[Tensor]) -> None:
         """The head's grid (``grid_size[:2] // out_size_factor``, BEVFusion's ``[x, y]``

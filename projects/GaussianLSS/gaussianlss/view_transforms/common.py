@@ -12,14 +12,16 @@ it checks the inputs, builds the rays of the feature pixels, lets the subclass l
 features to one BEV map per scale (:meth:`ViewTransformBase.lift`, the one step that
 differs), fuses the scales, runs the optional ``bev_convs`` and lays the grid out.
 
-mmdet3d BEVFusion calls its view transformer as::
+mmdet3d BEVFusion (upstream's ``BEVFusion``, and ``GaussianLSSBEVFusionCamera``, which runs
+upstream's ``extract_img_feat``) calls its view transformer as::
 
     view_transform(img_feats, points, lidar2image, camera_intrinsics, camera2lidar,
                    img_aug_matrix, lidar_aug_matrix, metas)
 
-and expects the BEV alone; :meth:`ViewTransformBase.forward_bevfusion` is that call (the
-adapter ``GaussianLSSBEVFusionCamera`` uses): it builds the ``CameraInputs`` from the tensors
-(:meth:`..structures.CameraInputs.from_tensors`) and returns ``forward(...).bev``.
+and expects the BEV alone. That call, recognised by its eight positional arguments, goes to
+the one adapter, :meth:`ViewTransformBase.forward_bevfusion`: it builds the ``CameraInputs``
+from the tensors (:meth:`..structures.CameraInputs.from_tensors`) and returns the ``bev`` of
+the same forward.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from mmcv.cnn import ConvModule
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
-from ..structures import CameraInputs, ViewTransformAux, ViewTransformResult
+from ..structures import CameraInputs, ViewTransformAux, ViewTransformResult, metainfo_dicts
 from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
 from .camera_geometry import CameraRays, camera_rays, resolve_feature_stride
 
@@ -253,7 +255,8 @@ class ViewTransformBase(BaseModule):
 
     ``forward(img_feats, cameras) -> ViewTransformResult(bev, aux)``; a subclass implements
     :meth:`lift` (image features and rays -> one BEV map per scale of ``bev_scales`` and the
-    aux) and its own branches. :meth:`forward_bevfusion` takes mmdet3d BEVFusion's call.
+    aux) and its own branches. mmdet3d BEVFusion's eight-argument call goes to
+    :meth:`forward_bevfusion` (the BEV alone).
 
     Args:
         in_channels: channels ``C_in`` of the image features.
@@ -333,7 +336,8 @@ class ViewTransformBase(BaseModule):
             make_bev_convs(out_channels, bev_convs, self.norm_cfg)
 
     # ---------------------------------------------------------------- the forward
-    def forward(self, img_feats: Tensor, cameras: CameraInputs) -> ViewTransformResult:
+    def forward(self, img_feats: Tensor, cameras: CameraInputs,
+                *bevfusion_args: Any) -> ViewTransformResult | Tensor:
         """Lift multi-view image features to a BEV feature map.
 
         Args:
@@ -342,13 +346,30 @@ class ViewTransformBase(BaseModule):
                 from the data samples with :meth:`..structures.CameraInputs.from_metainfo`).
                 Their ``image_size`` sets the feature stride when neither ``image_size`` nor
                 ``feature_stride`` is configured.
+            bevfusion_args: empty. mmdet3d BEVFusion's call ``(img_feats, points,
+                lidar2image, camera_intrinsics, camera2lidar, img_aug_matrix,
+                lidar_aug_matrix, metas)``, eight positional arguments with something other
+                than a ``CameraInputs`` second, is handed to :meth:`forward_bevfusion` and
+                returns the BEV tensor alone, as upstream expects.
 
         Returns:
             :class:`..structures.ViewTransformResult`: ``bev`` (Tensor[B, out_channels, H, W],
             the finest grid of ``bev_scales``; (B, C, W, H) with ``bev_layout='xy'``) and
             ``aux`` (:class:`..structures.ViewTransformAux`, its ``depth_logits`` with their
             graph).
+
+        Raises:
+            TypeError: ``cameras`` is not a ``CameraInputs`` and the call is not BEVFusion's.
         """
+        if not isinstance(cameras, CameraInputs) or bevfusion_args:
+            if isinstance(cameras, CameraInputs) or len(bevfusion_args) != 6:
+                raise TypeError(
+                    f'{type(self).__name__} takes (img_feats, cameras: CameraInputs) (cameras '
+                    f'e.g. CameraInputs.from_metainfo(metas, num_views, device)), or mmdet3d '
+                    f"BEVFusion's eight positional arguments (img_feats, points, lidar2image, "
+                    f'camera_intrinsics, camera2lidar, img_aug_matrix, lidar_aug_matrix, '
+                    f'metas); got a {type(cameras).__name__} and {len(bevfusion_args)} more')
+            return self.forward_bevfusion(img_feats, cameras, *bevfusion_args)
         x, rays = self.prepare_inputs(img_feats, cameras)
         maps, aux = self.lift(x, rays)
         bev = self.post_render(self.fusion(maps))
@@ -378,8 +399,10 @@ class ViewTransformBase(BaseModule):
         """mmdet3d BEVFusion's ``view_transform`` call: the BEV map alone.
 
         The cameras are built from the tensors (:meth:`..structures.CameraInputs.from_tensors`:
-        the matrices are converted to float64 there, whatever their dtype) and the rest is
-        :meth:`forward`.
+        the matrices are converted to float64 there, whatever their dtype; float32 matrices
+        arrive rounded, so pass float64 where you can), or from ``metas``
+        (:meth:`..structures.CameraInputs.from_metainfo`) when neither ``lidar2image`` nor
+        ``camera_intrinsics`` is given; the rest is :meth:`forward`.
 
         Args:
             img_feats (Tensor[B, N, C_in, fH, fW]): image features.
@@ -392,17 +415,24 @@ class ViewTransformBase(BaseModule):
             img_aug_matrix (Tensor[B, N, 4, 4]): image augmentation (BEVFusion layout),
                 required.
             lidar_aug_matrix (Tensor[B, 4, 4]): BEV augmentation; None: the identity.
-            metas (list[dict]): per-sample metainfo (or data samples), read for the input size
-                (``pad_shape``/``img_shape``) only.
+            metas (list[dict]): per-sample metainfo (or data samples): the input size
+                (``pad_shape``/``img_shape``), and the cameras when neither ``lidar2image`` nor
+                ``camera_intrinsics`` is given.
 
         Returns:
-            Tensor[B, out_channels, H, W]: ``forward(...).bev``.
+            Tensor[B, out_channels, H, W]: the ``bev`` of :meth:`forward`.
         """
         b, n = self._check_features(img_feats)
-        cameras = CameraInputs.from_tensors(b, n, img_feats.device, lidar2image,
-                                            camera_intrinsics, camera2lidar, img_aug_matrix,
-                                            lidar_aug_matrix, metas)
-        return self(img_feats, cameras).bev
+        if lidar2image is None and camera_intrinsics is None and metas is not None:
+            if len(metainfo_dicts(metas)) != b:
+                raise ValueError(f'metas has {len(metainfo_dicts(metas))} entries for a batch '
+                                 f'of {b}')
+            cameras = CameraInputs.from_metainfo(metas, n, img_feats.device)
+        else:
+            cameras = CameraInputs.from_tensors(b, n, img_feats.device, lidar2image,
+                                                camera_intrinsics, camera2lidar,
+                                                img_aug_matrix, lidar_aug_matrix, metas)
+        return self.forward(img_feats, cameras).bev
 
     def post_render(self, bev: Tensor) -> Tensor:
         """The ``bev_convs`` on the fused (B, C, H_y, W_x) map (identity without them)."""
@@ -449,8 +479,7 @@ class ViewTransformBase(BaseModule):
         b, n = self._check_features(img_feats)
         if not isinstance(cameras, CameraInputs):
             raise TypeError(f'cameras must be a CameraInputs (CameraInputs.from_metainfo('
-                            f'metas, num_views, device); BEVFusion\'s tensors go through '
-                            f'forward_bevfusion), got {type(cameras).__name__}')
+                            f'metas, num_views, device)), got {type(cameras).__name__}')
         if (cameras.batch_size, cameras.num_views) != (b, n):
             raise ValueError(f'the cameras are for {cameras.batch_size} samples of '
                              f'{cameras.num_views} views, img_feats has {b} of {n}')
