@@ -218,7 +218,7 @@ def _train_batch(cfg, root: Path):
 
 
 def test_one_training_step_on_bevfusions_pipeline(mmdet3d_root_env, tiny_nuscenes_root,
-                                                   monkeypatch):
+                                                  monkeypatch):
     """A sample of the tiny synthetic set through BEVFusion's own train pipeline, one loss and
     backward: finite loss, every view-transformer parameter gets a gradient; the LiDAR points
     are loaded by the pipeline but no LiDAR module exists."""

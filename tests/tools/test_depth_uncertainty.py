@@ -20,7 +20,7 @@ from tool_test_helpers import write_tiny_config
 
 from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
-                                                          ViewTransformResult)
+                                                         ViewTransformResult)
 from tools.analysis_tools import depth_uncertainty as du_cli
 from projects.GaussianLSS.gaussianlss_tools import tool_utils
 

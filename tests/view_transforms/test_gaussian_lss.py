@@ -9,7 +9,7 @@ from vt_helpers import NET_SIZE, cams, fused, make_metas, stack_meta
 
 from gaussianlss_ops import rasterize_bev_gaussians
 from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
-                                                          ViewTransformResult)
+                                                         ViewTransformResult)
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
 from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
 from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import (

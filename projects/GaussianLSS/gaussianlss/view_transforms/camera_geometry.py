@@ -118,8 +118,8 @@ def resolve_feature_stride(feature_size: Sequence[int],
         s = (float(image_size[0]) / f_h, float(image_size[1]) / f_w)
     else:
         raise ValueError('the feature stride is unknown: give image_size (H, W) or '
-                         'feature_stride to the view transform, or pass metas with '
-                         "'img_shape'/'pad_shape'")
+                         'feature_stride to the view transform, or cameras with an image_size '
+                         "(CameraInputs.from_metainfo reads metas' 'img_shape'/'pad_shape')")
     if min(s) <= 0:
         raise ValueError(f'the feature stride must be positive, got (s_y, s_x) = {s}')
     return s

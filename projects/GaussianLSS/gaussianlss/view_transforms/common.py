@@ -262,8 +262,8 @@ class ViewTransformBase(BaseModule):
         in_channels: channels ``C_in`` of the image features.
         out_channels: channels ``C`` of the lifted features and of the BEV output.
         image_size: ``(H, W)`` of the network input images, pixels (sets the feature stride
-            ``image_size / feature_size``); if None, taken from ``metas`` ``pad_shape`` or
-            ``img_shape``.
+            ``image_size / feature_size``); if None, the cameras' ``image_size``
+            (:meth:`..structures.CameraInputs.from_metainfo`: ``pad_shape`` or ``img_shape``).
         feature_stride: explicit stride (number or ``(s_y, s_x)``), overrides ``image_size``.
         depth_range: ``(d_min, d_max)`` camera depths in metres.
         num_depth_bins: number ``D`` of depth bins (their centres are used).

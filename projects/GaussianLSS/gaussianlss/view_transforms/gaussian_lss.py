@@ -237,7 +237,7 @@ class GaussianLSSTransform(ViewTransformBase):
         in_channels: image feature channels ``C_in``.
         out_channels: feature channels ``C`` of the Gaussians and of the output.
         image_size: ``(H, W)`` input image size in pixels (stride = image / feature size); if
-            None, from ``metas`` ``pad_shape``/``img_shape``.
+            None, the cameras' ``image_size`` (the metainfo's ``pad_shape``/``img_shape``).
         feature_stride: explicit stride, overrides ``image_size``.
         depth_range: ``(d_min, d_max)`` metres of camera depth (default 1-61).
         num_depth_bins: ``D`` (default 64); the bin centres are used.
