@@ -13,6 +13,16 @@ built (``MODELS.build(None)``) or run. This subclass:
   transformer as upstream passes them (``DepthLSSTransform`` uses them; ``GaussianLSSTransform``
   ignores them).
 
+The view transformer is called as upstream calls it (upstream's ``extract_img_feat``:
+``view_transform(img_feats, points, lidar2image, camera_intrinsics, camera2lidar,
+img_aug_matrix, lidar_aug_matrix, metas)``, the BEV back). This plugin's transformers
+(:class:`..view_transforms.common.ViewTransformBase`) take that call through their one
+BEVFusion adapter, ``forward_bevfusion``: it builds the :class:`..structures.CameraInputs`
+from the tensors and runs the same ``forward(img_feats, cameras)`` as the plugin's other
+models, returning the BEV alone. Camera-only, their matrices are handed over in float64, as
+the metainfo holds them; upstream's transformers get them in the image dtype, as upstream's
+``extract_feat`` builds them (its ``DepthLSSTransform`` needs that).
+
 The name: the GaussianLSS plugin's prefix + BEVFusion + Camera, the mode it adds; it is not a
 GaussianLSS-specific model (any registered view transformer with BEVFusion's call works).
 
@@ -29,11 +39,13 @@ from copy import deepcopy
 from typing import Any, Sequence
 
 import numpy as np
+import torch
 from mmdet3d.models import Base3DDetector
 from mmdet3d.registry import MODELS
 from torch import Tensor
 
 from projects.BEVFusion.bevfusion import BEVFusion
+from ..view_transforms.common import ViewTransformBase
 from .bev_detector import check_head_grid
 
 __all__ = ['GaussianLSSBEVFusionCamera']
@@ -148,6 +160,9 @@ class GaussianLSSBEVFusionCamera(BEVFusion):
                              "(inputs['imgs'] after the data preprocessor); the pipeline packed "
                              "none (Pack3DDetInputs keys must include 'img')")
         imgs = imgs.contiguous()
+        # this plugin's transformers build their rays in float64: the matrices keep the
+        # metainfo's float64 (not the image dtype); upstream's get the image dtype, as upstream
+        ours = isinstance(self.view_transform, ViewTransformBase)
 
         def per_sample(key: str, default: np.ndarray | None = None) -> Tensor:
             if default is None:
@@ -156,6 +171,8 @@ class GaussianLSSBEVFusionCamera(BEVFusion):
                     raise KeyError(f"GaussianLSSBEVFusionCamera: metainfo '{key}' is missing "
                                    f"in samples {missing}; add it to Pack3DDetInputs meta_keys")
             values = [m.get(key, default) for m in batch_input_metas]
+            if ours:
+                return torch.as_tensor(np.asarray(values, dtype=np.float64), device=imgs.device)
             return imgs.new_tensor(np.asarray(values))
 
         points = batch_inputs_dict.get('points')
