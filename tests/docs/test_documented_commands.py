@@ -350,5 +350,5 @@ def test_documented_commands_run_on_the_tiny_set(group, doc_runs):
     ws = doc_runs(group)
     for cmd in group:  # what a training or test command promises to leave behind
         run = _work_dir_written(cmd)
-        if run:
-            assert list((ws / run).glob('epoch_*.pth')), f'{cmd.id}: no checkpoint in {run}'
+        if run:  # in the work dir, or in its runs' folders (detection_quickstart.py: one each)
+            assert list((ws / run).rglob('epoch_*.pth')), f'{cmd.id}: no checkpoint in {run}'
