@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from glss_data_helpers import CAMS
 
-from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points
+from projects.GaussianLSS.gaussianlss.geometry import project_points_np
 from projects.GaussianLSS.gaussianlss.datasets.nuscenes_converter import (check_nuscenes_root,
                                                                           create_nuscenes_infos)
 
@@ -123,7 +123,7 @@ def test_synthetic_calibration_chain(infos):
             in_cam = centres @ l2c[:3, :3].T + l2c[:3, 3]
             for ci in info['cam_instances'][cam]:
                 i = int(np.argmin(np.linalg.norm(in_cam - ci['bbox_3d'][:3], axis=1)))
-                uv, _ = project_points(centres[i:i + 1], k @ l2c)
+                uv, _ = project_points_np(centres[i:i + 1], k @ l2c)
                 np.testing.assert_allclose(uv[0], ci['center_2d'], atol=5e-3)
                 n += 1
     assert n > 10

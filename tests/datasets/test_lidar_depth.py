@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from glss_data_helpers import front_camera
-from projects.GaussianLSS.gaussianlss.datasets.geometry import (
-    affine3_to_aug4, bev_aug_matrix, image_aug_affine, lidar_depth_map)
+from projects.GaussianLSS.gaussianlss.geometry import (affine3_to_aug4, bev_aug_matrix,
+                                                       image_aug_affine, lidar_depth_map)
 from projects.GaussianLSS.gaussianlss.losses import GaussianLSSDepthLoss
 
 W, H, STRIDE = 64, 32, 8  # a 64x32 input: an 8x4 feature grid

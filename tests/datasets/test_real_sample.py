@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from glss_data_helpers import CAMS
 
-from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points
+from projects.GaussianLSS.gaussianlss.geometry import project_points_np
 
 VEHICLE_LABELS = {0, 1, 2, 3, 4, 5, 6}  # car .. motorcycle in mmdet3d's class order
 
@@ -38,7 +38,7 @@ def test_projected_centres_hit_center_2d(real_sample):
     for cam_name in CAMS:
         l2i = _lidar2img(info['images'][cam_name])
         for i, ci in _match(info, cam_name):
-            uv, depth = project_points(np.array([info['instances'][i]['bbox_3d'][:3]]), l2i)
+            uv, depth = project_points_np(np.array([info['instances'][i]['bbox_3d'][:3]]), l2i)
             np.testing.assert_allclose(uv[0], ci['center_2d'], atol=2e-3)
             assert depth[0] == pytest.approx(ci['depth'], abs=1e-3)
             n += 1
@@ -57,7 +57,7 @@ def test_projected_boxes_hit_2d_boxes(real_sample):
     for cam_name in CAMS:
         l2i = _lidar2img(info['images'][cam_name])
         for i, ci in _match(info, cam_name):
-            uv, depth = project_points(corners[i], l2i)
+            uv, depth = project_points_np(corners[i], l2i)
             box = [uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()]
             # unclipped boxes only: every corner in front and inside the 1600x900 canvas
             if depth.min() > 0 and box[0] > 0 and box[1] > 0 and box[2] < 1600 and box[3] < 900:
@@ -105,8 +105,8 @@ def test_pipeline_on_real_images(real_sample):
     for v, cam_name in enumerate(CAMS):
         for i, ci in _match(info, cam_name):
             # the augmented box centre, through the augmented chain ...
-            uv, _ = project_points(centres[i:i + 1], meta['lidar2img'][v],
-                                   meta['img_aug_matrix'][v], meta['lidar_aug_matrix'])
+            uv, _ = project_points_np(centres[i:i + 1], meta['lidar2img'][v],
+                                      meta['img_aug_matrix'][v], meta['lidar_aug_matrix'])
             # ... lands where the image augmentation moved the stored 2D centre
             a = meta['img_aug_matrix'][v]
             want = a[:2, :2] @ np.asarray(ci['center_2d']) + a[:2, 3]

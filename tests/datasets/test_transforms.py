@@ -14,10 +14,10 @@ from mmdet3d.registry import TRANSFORMS
 from mmengine.config import Config
 from mmdet3d.structures import LiDARInstance3DBoxes
 
-from projects.GaussianLSS.gaussianlss.datasets.geometry import (BEVGrid, bev_aug_matrix,
-                                                                box_bev_corners, project_points)
 from projects.GaussianLSS.gaussianlss.datasets.transforms.bev_targets import \
     rasterize_bev_targets
+from projects.GaussianLSS.gaussianlss.geometry import (BEVGrid, bev_aug_matrix, box_bev_corners,
+                                                       project_points_np)
 
 
 def build(cfg: dict):
@@ -134,7 +134,7 @@ def test_image_aug_keeps_projection(name):
     k4 = np.eye(4)
     k4[:3, :3] = k
     l2i = k4 @ e
-    uv0, depth = project_points(POINT, l2i)
+    uv0, depth = project_points_np(POINT, l2i)
     assert depth[0] > 0
     img = blob_image(450, 800, tuple(uv0[0]), sigma=5.0)
     res = dict(img=[img, img.copy()], img_aug_matrix=np.tile(np.eye(4), (2, 1, 1)))
@@ -142,7 +142,7 @@ def test_image_aug_keeps_projection(name):
     res = aug(res)
     assert res['img'][0].shape[:2] == tuple(AUGS[name]['final_size'])
     for v in range(2):
-        uv, _ = project_points(POINT, l2i, res['img_aug_matrix'][v])
+        uv, _ = project_points_np(POINT, l2i, res['img_aug_matrix'][v])
         got = blob_centroid(res['img'][v])
         assert np.hypot(got[0] - uv[0, 0], got[1] - uv[0, 1]) < 0.25, (name, got, uv)
     if name == 'flip':
@@ -157,7 +157,7 @@ def test_image_aug_shared_across_views_draws_once_per_sample():
     k4 = np.eye(4)
     k4[:3, :3] = k
     l2i = k4 @ e
-    uv0, _ = project_points(POINT, l2i)
+    uv0, _ = project_points_np(POINT, l2i)
     # (front_camera() is an 800x450 camera: the scales keep the point inside the crop)
     cfg = dict(type='GaussianLSSImageAug', final_size=(256, 704), resize_lim=(0.88, 1.0),
                rand_flip=True)
@@ -184,7 +184,7 @@ def test_image_aug_shared_across_views_draws_once_per_sample():
         for v in range(n):
             np.testing.assert_array_equal(res['img'][v], res['img'][0])
         # exact projection through the composed matrix (the pixels do not see `old`)
-        uv, _ = project_points(POINT, l2i, new[0])
+        uv, _ = project_points_np(POINT, l2i, new[0])
         got = blob_centroid(res['img'][0])
         assert np.hypot(got[0] - uv[0, 0], got[1] - uv[0, 1]) < 0.25, (got, uv)
     assert flips == {True, False} and len(scales) > 1  # still random from sample to sample
@@ -201,14 +201,14 @@ def test_image_aug_composes_with_previous_matrix():
     k4 = np.eye(4)
     k4[:3, :3] = k
     l2i = k4 @ e
-    uv0, _ = project_points(POINT, l2i)
+    uv0, _ = project_points_np(POINT, l2i)
     res = dict(img=[blob_image(450, 800, tuple(uv0[0]), sigma=5.0)],
                img_aug_matrix=np.eye(4)[None])
     res = build(dict(type='GaussianLSSImageAug', final_size=(400, 700), resize_lim=(0.95, 0.95),
                      rot_lim=(5.0, 5.0)))(res)
     res = build(dict(type='GaussianLSSImageAug', final_size=(300, 600), resize_lim=(0.8, 0.8),
                      rand_flip=True, flip_prob=1.0))(res)
-    uv, _ = project_points(POINT, l2i, res['img_aug_matrix'][0])
+    uv, _ = project_points_np(POINT, l2i, res['img_aug_matrix'][0])
     got = blob_centroid(res['img'][0])
     assert np.hypot(got[0] - uv[0, 0], got[1] - uv[0, 1]) < 0.3
 
@@ -452,9 +452,9 @@ def test_bev_aug_moves_boxes_and_keeps_projection(name):
     k, e = front_camera()
     k4 = np.eye(4)
     k4[:3, :3] = k
-    uv0, d0 = project_points(POINT, k4 @ e)
+    uv0, d0 = project_points_np(POINT, k4 @ e)
     p_aug = (hom(POINT) @ m.T)[:, :3]
-    uv1, d1 = project_points(p_aug, k4 @ e, None, m)
+    uv1, d1 = project_points_np(p_aug, k4 @ e, None, m)
     np.testing.assert_allclose(uv1, uv0, atol=1e-9)
     np.testing.assert_allclose(d1, d0, atol=1e-9)
 

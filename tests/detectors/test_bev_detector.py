@@ -107,10 +107,9 @@ def test_center_head_heatmap_peak_and_decoding_follow_the_bev_frame():
 def test_boxes_to_original_frame_inverts_the_bev_augmentation():
     from mmdet3d.structures import LiDARInstance3DBoxes
 
-    from projects.GaussianLSS.gaussianlss.datasets.geometry import (bev_aug_matrix,
-                                                                    transform_boxes_bev)
     from projects.GaussianLSS.gaussianlss.detectors.bev_detector import (
         boxes_to_original_frame)
+    from projects.GaussianLSS.gaussianlss.geometry import bev_aug_matrix, transform_boxes_bev
 
     boxes = np.array([[10.0, 5.0, -1.0, 4.0, 2.0, 1.5, 0.3, 3.0, 1.0],
                       [-20.0, 30.0, 0.0, 0.7, 0.7, 1.8, -2.0, 0.0, -0.5]])

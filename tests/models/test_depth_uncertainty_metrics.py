@@ -1,11 +1,12 @@
 """The metric functions of gaussianlss_tools/depth_uncertainty.py on hand-computed cases (no model,
-no data): moments, both NLLs, coverage, sparsification/AUSE, the per-pixel LiDAR median and
-the distance bins."""
+no data): the moments it takes from geometry.depth_moments_np, both NLLs, coverage,
+sparsification/AUSE, the per-pixel LiDAR median and the distance bins."""
 import math
 
 import numpy as np
 import pytest
 
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments_np
 from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
 
 RANGE = (1.0, 9.0)  # 4 bins of 2 m, centres 2, 4, 6, 8
@@ -19,7 +20,7 @@ def test_gaussian_coverage_constants():
 
 def test_distribution_moments():
     p = np.array([[0.0, 0.5, 0.5, 0.0], [1.0, 0.0, 0.0, 0.0], [0.25] * 4])
-    mean, var = du.distribution_moments(p, CENTRES)
+    mean, var = depth_moments_np(p, CENTRES)
     np.testing.assert_allclose(mean, [5.0, 2.0, 5.0])
     np.testing.assert_allclose(var, [1.0, 0.0, 5.0])  # uniform over 2,4,6,8: var 5
 

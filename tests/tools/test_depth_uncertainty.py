@@ -19,6 +19,7 @@ import torch
 from tool_test_helpers import write_tiny_config
 
 from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments_np
 from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
                                                          ViewTransformResult)
 from tools.analysis_tools import depth_uncertainty as du_cli
@@ -81,8 +82,7 @@ def test_lidar_point_lands_at_its_feature_pixel(glss):
     o = rays.origins[0, view].double()
     r = rays.directions[0, view, row, col].double()
     centre = [o + d * r for d in (13.7, -5.0)]  # -5: behind the camera, dropped
-    from projects.GaussianLSS.gaussianlss.view_transforms.camera_geometry import \
-        unproject_pixels
+    from projects.GaussianLSS.gaussianlss.geometry import unproject_pixels
     s_y, s_x = pairs.stride
     pix = torch.tensor([[[(col + 0.2) * s_x, (row + 0.9) * s_y],
                          [(col + 0.8) * s_x, (row + 0.1) * s_y]]], dtype=torch.float64)
@@ -121,7 +121,7 @@ def test_distribution_centred_on_lidar_scores_abs_rel_zero(glss):
         probs = np.zeros(t.shape + (len(c),))
         np.put_along_axis(probs, k[..., None], (1 - a)[..., None], -1)
         np.put_along_axis(probs, k[..., None] + 1, a[..., None], -1)
-        mean, var = du.distribution_moments(probs.reshape(-1, len(c)), c)
+        mean, var = depth_moments_np(probs.reshape(-1, len(c)), c)
         return aux_from(probs, mean.reshape(t.shape), var.reshape(t.shape))
 
     pairs = run_with_aux(glss, make)

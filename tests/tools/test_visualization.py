@@ -56,13 +56,13 @@ def test_gaussian_ellipse_lies_where_the_gaussian_is():
 
 
 def test_projected_box_lands_on_its_pixels():
-    from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points
+    from projects.GaussianLSS.gaussianlss.geometry import project_points_np
     from projects.GaussianLSS.gaussianlss.visualization import draw_projected_boxes
 
     k = np.array([[100.0, 0, 50, 0], [0, 100.0, 50, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
     lidar2cam = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
     corners = np.array([[x, 10.0 + y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-    uv, depth = project_points(corners, (k @ lidar2cam)[None], np.eye(4)[None])
+    uv, depth = project_points_np(corners, (k @ lidar2cam)[None], np.eye(4)[None])
     pic = draw_projected_boxes(np.zeros((100, 100, 3), np.uint8), uv.reshape(1, 8, 2),
                                depth.reshape(1, 8))
     ys, xs = np.nonzero(pic[..., 1])

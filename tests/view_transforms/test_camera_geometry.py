@@ -1,4 +1,5 @@
-"""camera_geometry: pixel centres, the exact inverse of the camera chain, BEV pixels."""
+"""geometry (camera chain, BEV pixels): pixel centres, the exact inverse of the camera chain,
+BEV pixels."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +7,8 @@ import pytest
 import torch
 from vt_helpers import (fit_width_aug, make_rig, random_aug, random_bev_aug)
 
-from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points as np_project
-from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
+from projects.GaussianLSS.gaussianlss import geometry as cg
+from projects.GaussianLSS.gaussianlss.geometry import project_points_np as np_project
 
 CAMS = ('CAM_FRONT', 'CAM_FRONT_RIGHT', 'CAM_FRONT_LEFT', 'CAM_BACK', 'CAM_BACK_LEFT',
         'CAM_BACK_RIGHT')

@@ -8,12 +8,13 @@ from test_camera_geometry import expected_point
 from vt_helpers import NET_SIZE, cams, fused, make_metas, stack_meta
 
 from gaussianlss_ops import rasterize_bev_gaussians
+from projects.GaussianLSS.gaussianlss import geometry as cg
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments
 from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
                                                          ViewTransformResult)
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
-from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
 from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import (
-    depth_moments, gaussians_to_bev, point_set_gaussians, ray_gaussians, ray_gaussians_bev)
+    gaussians_to_bev, point_set_gaussians, ray_gaussians, ray_gaussians_bev)
 
 SMALL = dict(mid_channels=16, num_res_blocks=1, image_size=NET_SIZE)
 

@@ -8,10 +8,10 @@ from test_camera_geometry import expected_point
 from test_gaussian_lss import bins, one_gaussian_inputs, small_rays
 from vt_helpers import NET_SIZE, cams, fused, make_metas, stack_meta
 
+from projects.GaussianLSS.gaussianlss import geometry as cg
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 from projects.GaussianLSS.gaussianlss.view_transforms import (GaussianLSSTransform,
                                                               LSSBaselineTransform)
-from projects.GaussianLSS.gaussianlss.view_transforms import camera_geometry as cg
 
 SMALL = dict(mid_channels=16, num_res_blocks=1, image_size=NET_SIZE)
 

@@ -9,7 +9,7 @@ from test_gaussian_lss import SMALL, bins, small_rays
 from vt_helpers import cams, fused, make_metas
 
 from projects.GaussianLSS.gaussianlss.view_transforms import GaussianLSSTransform
-from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import depth_moments
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments
 
 
 def _trainable(m) -> int:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import torch
 
-from projects.GaussianLSS.gaussianlss.datasets.geometry import (
-    affine3_to_aug4, bev_aug_matrix, image_aug_affine)
+from projects.GaussianLSS.gaussianlss.geometry import (affine3_to_aug4, bev_aug_matrix,
+                                                       image_aug_affine)
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 
 ORIG_SIZE = (900, 1600)  # (H, W) of the raw images

@@ -22,7 +22,7 @@ survives the filters:
   colours at ``p`` and the packed image's colours at ``p'``. A warp that disagrees with its
   matrix decorrelates them (``colour_r_shuffled``: the same with ``p'`` shuffled).
 * **lifting lands in the box** (``inside``): ``p'`` with its camera depth is unprojected by the
-  view transformers' own chain (``camera_geometry.unproject_pixels`` on the packed metainfo:
+  view transformers' own chain (``geometry.unproject_pixels`` on the packed metainfo:
   ``lidar2img``, ``img_aug_matrix``, ``lidar_aug_matrix``); the fraction of these points that
   fall inside the packed (augmented) box.
 * **orientation** (``yaw_err``): the object's surface points in the augmented box's own frame
@@ -200,9 +200,8 @@ def check_case(original: dict, augmented: dict, maps: list[dict]) -> dict[str, A
     import torch
 
     from projects.GaussianLSS.gaussianlss.detectors.bev_detector import boxes_to_original_frame
+    from projects.GaussianLSS.gaussianlss.geometry import unproject_pixels
     from projects.GaussianLSS.gaussianlss.structures import CameraInputs
-    from projects.GaussianLSS.gaussianlss.view_transforms.camera_geometry import \
-        unproject_pixels
 
     sample = augmented['data_samples']
     meta = sample.metainfo

@@ -6,12 +6,13 @@ need the compiled extension of ``gaussianlss_ops`` (``ops/_C*.so``): the splatti
 missing build at its first call.
 """
 from . import (backbones, bev_decoders, data_preprocessors, datasets, detectors, engine,
-               evaluation, heads, losses, necks, segmentors, task_modules, view_transforms)
+               evaluation, geometry, heads, losses, necks, segmentors, task_modules,
+               view_transforms)
 
 __version__ = '0.1.0'
 
 __all__ = [
     'backbones', 'bev_decoders', 'data_preprocessors', 'datasets', 'detectors', 'engine',
-    'evaluation', 'heads', 'losses', 'necks', 'segmentors', 'task_modules', 'view_transforms',
-    '__version__',
+    'evaluation', 'geometry', 'heads', 'losses', 'necks', 'segmentors', 'task_modules',
+    'view_transforms', '__version__',
 ]

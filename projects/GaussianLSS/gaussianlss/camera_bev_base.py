@@ -20,7 +20,7 @@ view transformer's result, and the models hand its ``aux`` on explicitly, to
 ``loss`` (the logged ``vt_*`` values) and out of ``predict_with_aux`` (for the tools); the
 model keeps nothing of a forward. The segmentor and the detectors differ only in what they
 put on the BEV (a U-Net and segmentation heads; a BEV encoder and a 3D box head).
-The BEV is in the augmented LiDAR frame (``datasets/geometry.py``); ``view_transform.type``
+The BEV is in the augmented LiDAR frame (:mod:`.geometry`); ``view_transform.type``
 is ``GaussianLSSTransform`` or ``LSSBaselineTransform`` (any transformer with the call
 ``view_transform(img_feats, cameras) -> ViewTransformResult``,
 :class:`.view_transforms.common.ViewTransformBase`).

@@ -13,7 +13,7 @@
   the models log.
 
 Matrices are float64: the view transformer inverts them (camera geometry in double).
-Frames and conventions: ``datasets/geometry.py`` (overview: docs/architecture.md).
+Frames and conventions: :mod:`.geometry` (overview: docs/architecture.md).
 """
 from __future__ import annotations
 
@@ -23,6 +23,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 from torch import Tensor
+
+from .geometry import lidar2img_from_intrinsics
 
 __all__ = ['CameraInputs', 'ViewTransformAux', 'ViewTransformResult', 'metainfo_dicts']
 
@@ -157,8 +159,6 @@ class CameraInputs:
         ``camera_intrinsics`` and ``camera2lidar``. ``img_aug_matrix`` is required,
         ``lidar_aug_matrix`` defaults to the identity. ``metas`` give the input size only.
         """
-        from .view_transforms.camera_geometry import lidar2img_from_intrinsics
-
         b, n = int(batch_size), int(num_views)
 
         def check(t: Any, name: str, shape: tuple) -> Tensor:

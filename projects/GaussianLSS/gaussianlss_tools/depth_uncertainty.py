@@ -5,19 +5,19 @@ Three parts, used by ``tools/analysis_tools/depth_uncertainty.py`` and ``tools/q
 
 1. **LiDAR depth per feature pixel** (:func:`load_lidar_points`, :func:`lidar_feature_depths`).
    The points of a sample (LIDAR_TOP frame, mmdet3d's ``LoadPointsFromFile`` format) go
-   through ``lidar2img`` and the image augmentation (``datasets.geometry.project_points``, the
+   through ``lidar2img`` and the image augmentation (``geometry.project_points_np``, the
    chain the view transformers invert). The BEV augmentation does not enter: it moves the BEV
    frame, not the cameras, so camera depths and pixels do not depend on it. A point is kept
    when it is in front of the camera (depth > ``min_depth``) and inside the network input
    image; it falls into feature pixel ``(floor(v / s_y), floor(u / s_x))`` (the pixel of
-   ``camera_geometry.feature_pixel_centers``, stride ``s`` = image size / feature size). Per
+   ``geometry.feature_pixel_centers``, stride ``s`` = image size / feature size). Per
    feature pixel the target is the **median** of its points' depths (robust to the few points
    of a second surface in the same pixel); their standard deviation is the **spread** reported
    beside the metrics (how much the target itself is ambiguous at this resolution).
 2. **The prediction at that pixel**: the categorical distribution ``p`` over the ``D`` bins of
    width ``w`` (centres ``d_i``), its mean ``\mu = \sum_i p_i d_i`` and a variance
    ``\sigma^2``: GaussianLSS's ``aux.depth_var`` (the variance it splatted), for LSS
-   the distribution's own ``\sum_i p_i (d_i - \mu)^2`` (:func:`distribution_moments`).
+   the distribution's own ``\sum_i p_i (d_i - \mu)^2`` (``geometry.depth_moments_np``).
 3. **Metrics** (pure numpy, :func:`depth_uncertainty_metrics`), optionally weighted per pixel
    (``weights``: GaussianLSS's opacity, where the model says a pixel matters), for the target
    depths ``t`` inside the bins' range ``[d_min, d_max]`` (outside it the categorical density
@@ -61,7 +61,7 @@ import numpy as np
 __all__ = [
     'GAUSSIAN_COVERAGE', 'DEFAULT_KS', 'DEFAULT_DISTANCE_BINS', 'LidarPixelDepths',
     'PixelPairs', 'load_lidar_points', 'resolve_lidar_path', 'lidar_feature_depths',
-    'distribution_moments', 'bin_index', 'categorical_nll', 'gaussian_nll', 'coverage',
+    'bin_index', 'categorical_nll', 'gaussian_nll', 'coverage',
     'gaussian_coverage', 'sparsification', 'error_vs_sigma', 'depth_uncertainty_metrics',
     'metrics_by_distance', 'collect_lidar_pairs', 'evaluate_pairs', 'summary',
 ]
@@ -154,7 +154,7 @@ def lidar_feature_depths(points: np.ndarray, lidar2img: np.ndarray, img_aug_matr
             ``(fH s_y, fW s_x)``); points outside it are dropped.
         min_depth: smallest camera depth kept, metres (in front of the camera).
     """
-    from projects.GaussianLSS.gaussianlss.datasets.geometry import project_points
+    from projects.GaussianLSS.gaussianlss.geometry import project_points_np
 
     l2i = np.asarray(lidar2img, np.float64)
     aug = np.asarray(img_aug_matrix, np.float64)
@@ -166,7 +166,7 @@ def lidar_feature_depths(points: np.ndarray, lidar2img: np.ndarray, img_aug_matr
     s_y, s_x = float(stride[0]), float(stride[1])
     h, w = (f_h * s_y, f_w * s_x) if image_size is None else (
         min(float(image_size[0]), f_h * s_y), min(float(image_size[1]), f_w * s_x))
-    uv, depth = project_points(pts, l2i, aug)  # (N, P, 2), (N, P)
+    uv, depth = project_points_np(pts, l2i, aug)  # (N, P, 2), (N, P)
     keep = (depth > min_depth) & (uv[..., 0] >= 0) & (uv[..., 0] < w) & \
         (uv[..., 1] >= 0) & (uv[..., 1] < h)
     view, idx = np.nonzero(keep)
@@ -188,17 +188,6 @@ def lidar_feature_depths(points: np.ndarray, lidar2img: np.ndarray, img_aug_matr
 
 
 # ----------------------------------------------------------------------------- metrics
-def distribution_moments(probs: np.ndarray, bin_centers: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """``\\mu = \\sum p_i d_i`` and ``\\sigma^2 = \\sum p_i (d_i - \\mu)^2`` of (K, D)
-    distributions over the (D,) centres (float64, centred form)."""
-    p = np.asarray(probs, np.float64)
-    d = np.asarray(bin_centers, np.float64)
-    mean = p @ d
-    var = (p * (d[None] - mean[:, None]) ** 2).sum(1)
-    return mean, var
-
-
 def bin_index(target: np.ndarray, depth_range: Sequence[float], num_bins: int) -> np.ndarray:
     """Bin of each depth: ``floor((t - d_min) / w)``, clipped to ``[0, D - 1]``."""
     d0, d1 = float(depth_range[0]), float(depth_range[1])
@@ -431,9 +420,8 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
     """
     import torch
 
+    from projects.GaussianLSS.gaussianlss.geometry import depth_moments_np, resolve_feature_stride
     from projects.GaussianLSS.gaussianlss.structures import CameraInputs
-    from projects.GaussianLSS.gaussianlss.view_transforms.camera_geometry import \
-        resolve_feature_stride
 
     model, vt = _view_transform(model)
     dataset = data_loader.dataset
@@ -470,7 +458,7 @@ def collect_lidar_pairs(model: Any, data_loader: Any, max_samples: int | None = 
             var = aux.depth_var.double().cpu().numpy()
             var_source = 'aux.depth_var (the splatted variance)'
         else:
-            var = distribution_moments(np.moveaxis(probs, 2, -1).reshape(-1, d), bins)[1]
+            var = depth_moments_np(np.moveaxis(probs, 2, -1).reshape(-1, d), bins)[1]
             var = var.reshape(b, n, f_h, f_w)
             var_source = 'the distribution (sum p_i (d_i - mean)^2)'
         opac = None if aux.opacity is None else aux.opacity.double().cpu().numpy()

@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from projects.GaussianLSS.gaussianlss.engine import unwrap_model
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 from projects.GaussianLSS.gaussianlss.visualization.drawing import (
     bev_panel, calibration_panel, denormalize_images, draw_bev_boxes, draw_projected_boxes,
@@ -28,18 +29,15 @@ __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure
 
 def _depth_std(aux: Any, depth_bins: Any) -> np.ndarray | None:
     """(B, N, fH, fW) depth standard deviation in metres from a view transformer's aux, or
-    None."""
-    import torch
-
+    None: ``aux.depth_var`` (what GaussianLSS splatted), else the distribution's
+    (the plugin's ``geometry.depth_moments``, float64)."""
     if aux is None:
         return None
     if aux.depth_var is not None:
         return aux.depth_var.clamp_min(0).sqrt().float().cpu().numpy()
     if depth_bins is not None:
-        p = aux.depth.double()
-        d = depth_bins.to(p).view(1, 1, -1, 1, 1)
-        mean = (p * d).sum(2, keepdim=True)
-        return torch.sqrt((p * (d - mean) ** 2).sum(2).clamp_min(0)).float().cpu().numpy()
+        _, var = depth_moments(aux.depth.double(), depth_bins)
+        return var.clamp_min(0).sqrt().float().cpu().numpy()
     return None
 
 
@@ -234,8 +232,7 @@ def data_sample_figure(results: dict, cam_cols: int = 3, bev_size: int | None = 
     Returns:
         (H, W, 3) uint8 BGR picture.
     """
-    from projects.GaussianLSS.gaussianlss.datasets.geometry import (box_bev_corners,
-                                                                    project_points)
+    from projects.GaussianLSS.gaussianlss.geometry import box_bev_corners, project_points_np
 
     for key in ('img', 'lidar2img', 'img_aug_matrix'):
         if key not in results:
@@ -252,8 +249,8 @@ def data_sample_figure(results: dict, cam_cols: int = 3, bev_size: int | None = 
     n_boxes = 0 if boxes is None else len(boxes)
     if n_boxes:
         corners = boxes.corners.numpy().reshape(-1, 3)  # (M*8, 3) augmented LiDAR frame
-        uv, depth = project_points(corners, results['lidar2img'], results['img_aug_matrix'],
-                                   laug)
+        uv, depth = project_points_np(corners, results['lidar2img'],
+                                      results['img_aug_matrix'], laug)
         imgs = [draw_projected_boxes(im, uv[v].reshape(-1, 8, 2), depth[v].reshape(-1, 8),
                                      colors) for v, im in enumerate(imgs)]
     cam_grid = tile_images(imgs, cam_cols)

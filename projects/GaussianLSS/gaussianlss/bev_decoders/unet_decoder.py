@@ -14,7 +14,7 @@ Upsampling is bilinear to the skip's exact size, so any H, W works (200 -> 100 -
 
 ``flip_rows=True`` runs all of it on the map with its rows reversed and reverses the output
 back. The authors' BEV map has the front at row 0, this project's the rear (its rows follow y,
-see ``datasets/geometry.py``); their stride-2 convolutions sample the rows 0, 2, 4, ... counted
+see :mod:`..geometry`); their stride-2 convolutions sample the rows 0, 2, 4, ... counted
 from the front, so a decoder converted from their checkpoint computes exactly what theirs
 computes only in their row order.
 """

@@ -35,7 +35,7 @@ from mmengine.structures import InstanceData
 from torch import Tensor, nn
 
 from ..camera_bev_base import CameraBEVBase
-from ..datasets.geometry import transform_boxes_bev
+from ..geometry import transform_boxes_bev
 from ..structures import ViewTransformAux
 
 __all__ = ['GaussianLSSBEVDet', 'check_head_grid', 'boxes_to_original_frame']
@@ -124,7 +124,7 @@ def boxes_to_original_frame(boxes: LiDARInstance3DBoxes,
 
     ``X_orig = inv(M) X_aug`` with ``M = lidar_aug_matrix`` (a BEV similarity): centres map
     through ``inv(M)``, sizes divide by its scale, headings and velocities map through its
-    2x2 linear part (:func:`..datasets.geometry.transform_boxes_bev`).
+    2x2 linear part (:func:`..geometry.transform_boxes_bev`).
 
     Args:
         boxes: (K, 7 or 9) boxes, metres / radians / metres per second.

@@ -1,28 +1,13 @@
-"""Shared geometry of the data layer: the BEV grid, image/BEV augmentation matrices, projection.
+"""The BEV frame and its augmentation: the grid, the BEV augmentation matrix, boxes under it,
+footprints and the exact polygon fill (numpy, one sample), and the continuous BEV pixel
+coordinates of metric points (torch, what the view transformers splat at).
 
-Conventions (the project's frames, used by every module):
-
-* **BEV frame** — mmdet3d's LiDAR frame (x right, y forward, z up). The grid covers
-  ``[x_min, x_max) x [y_min, y_max)`` at ``resolution`` metres per pixel; BEV pixel
-  ``(row r, column c)`` has its centre at ``x = x_min + (c + 0.5) res``,
-  ``y = y_min + (r + 0.5) res``. "BEV pixel units" are the continuous coordinates
-  ``u = (x - x_min) / res`` (along columns) and ``v = (y - y_min) / res`` (along rows), so the
-  centre of pixel ``(r, c)`` is ``(u, v) = (c + 0.5, r + 0.5)``.
-* **Image coordinates** — continuous, pixel ``(row i, column j)`` covers ``[j, j+1) x [i, i+1)``
-  and has its centre at ``(j + 0.5, i + 0.5)``. nuScenes intrinsics are used as they are.
-* **Camera chain** — ``lidar2img = cam2img @ lidar2cam`` (4x4). A point ``X`` (metres) of the
-  *augmented* LiDAR frame is projected as::
-
-      P = lidar2img @ inv(lidar_aug_matrix) @ [X, 1]         # (u*d, v*d, d, 1)
-      d = P[2];  (u, v) = P[:2] / d                          # perspective divide
-      (u', v') = (img_aug_matrix @ [u, v, d, 1])[:2]         # augmented pixel
-
-  ``img_aug_matrix`` has BEVFusion's layout: ``[:2, :2]`` the 2x2 linear part (scale, flip,
-  rotation) and ``[:2, 3]`` the translation in pixels, acting on the divided pixel
-  ``(u, v, d, 1)``; its depth row is the identity, so depth is unchanged. Use
-  :func:`project_points` rather than re-deriving this.
-* **lidar_aug_matrix** maps original LiDAR coordinates to augmented ones:
-  ``X_aug = lidar_aug_matrix @ X``.
+Frames and conventions: the package docstring (:mod:`projects.GaussianLSS.gaussianlss.geometry`).
+The two pixel conventions agree: :class:`BEVGrid` counts ``resolution`` metres per pixel, the
+torch functions a ``(H, W)`` grid over ``bev_range`` (``W`` columns along x, ``H`` rows along
+y), so a metric point ``(x, y)`` has the continuous pixel coordinates
+``(u, v) = ((x - x_min) W / (x_max - x_min), (y - y_min) H / (y_max - y_min))``; pixel
+``(r, c)`` covers ``[c, c+1) x [r, r+1)``, its centre is ``(c + 0.5, r + 0.5)``.
 """
 from __future__ import annotations
 
@@ -31,11 +16,12 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import torch
+from torch import Tensor
 
 __all__ = [
-    'BEVGrid', 'image_aug_affine', 'affine3_to_aug4', 'project_points', 'bev_aug_matrix',
-    'transform_boxes_bev', 'box_bev_corners', 'check_bev_similarity', 'fill_polygons',
-    'lidar_depth_map',
+    'BEVGrid', 'bev_aug_matrix', 'check_bev_similarity', 'transform_boxes_bev',
+    'box_bev_corners', 'fill_polygons', 'bev_pixels_per_metre', 'metric_to_bev_pixels',
 ]
 
 
@@ -122,135 +108,6 @@ class BEVGrid:
         if shift <= 0:
             return uv
         return np.round(uv * (1 << shift)).astype(np.int32)
-
-
-def image_aug_affine(scale: tuple[float, float], crop: tuple[float, float],
-                     flip: bool, rotate_deg: float,
-                     out_size: tuple[int, int]) -> np.ndarray:
-    """The 3x3 affine map from original to augmented continuous image coordinates.
-
-    Order: resize by ``(sx, sy)``, crop (subtract the crop's top-left corner), horizontal flip
-    inside the output (``u -> W_out - u``), rotation by ``rotate_deg`` about the output
-    centre (positive = counter-clockwise as displayed, i.e. with y pointing down)::
-
-        A = Rot_c(theta) @ Flip @ T(-crop) @ diag(sx, sy, 1)
-
-    Args:
-        scale: ``(sx, sy)`` resize factors (output pixels per input pixel).
-        crop: ``(x0, y0)`` top-left corner of the crop in resized-image pixels.
-        flip: flip horizontally after cropping.
-        rotate_deg: rotation in degrees.
-        out_size: ``(H_out, W_out)`` in pixels.
-
-    Returns:
-        (3, 3) float64 affine ``A`` with ``[u', v', 1] = A @ [u, v, 1]``.
-    """
-    h_out, w_out = out_size
-    a = np.diag([float(scale[0]), float(scale[1]), 1.0])
-    t = np.eye(3)
-    t[:2, 2] = [-float(crop[0]), -float(crop[1])]
-    a = t @ a
-    if flip:
-        f = np.array([[-1.0, 0.0, w_out], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-        a = f @ a
-    if rotate_deg != 0.0:
-        th = math.radians(rotate_deg)
-        c, s = math.cos(th), math.sin(th)
-        # Visually counter-clockwise with y down: the point right of the centre moves up.
-        r = np.array([[c, s], [-s, c]])
-        centre = np.array([w_out / 2.0, h_out / 2.0])
-        rot = np.eye(3)
-        rot[:2, :2] = r
-        rot[:2, 2] = centre - r @ centre
-        a = rot @ a
-    return a
-
-
-def affine3_to_aug4(a: np.ndarray) -> np.ndarray:
-    """Embed a 3x3 image affine into BEVFusion's 4x4 ``img_aug_matrix`` layout.
-
-    ``M[:2, :2] = A[:2, :2]``, ``M[:2, 3] = A[:2, 2]``, depth row/column identity, so that
-    ``M @ [u, v, d, 1] = [A @ (u, v, 1), d, 1]``.
-    """
-    m = np.eye(4)
-    m[:2, :2] = a[:2, :2]
-    m[:2, 3] = a[:2, 2]
-    return m
-
-
-def project_points(points: np.ndarray, lidar2img: np.ndarray,
-                   img_aug_matrix: np.ndarray | None = None,
-                   lidar_aug_matrix: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Project points of the augmented LiDAR frame onto the augmented image(s).
-
-    Implements the chain of the module docstring.
-
-    Args:
-        points: (P, 3) points in metres in the augmented LiDAR frame.
-        lidar2img: (4, 4) or (N, 4, 4) ``cam2img @ lidar2cam``.
-        img_aug_matrix: (4, 4) or (N, 4, 4) image augmentation, identity if None.
-        lidar_aug_matrix: (4, 4) BEV augmentation, identity if None.
-
-    Returns:
-        ``uv`` (..., P, 2) augmented pixel coordinates (continuous, pixel centre at +0.5) and
-        ``depth`` (..., P) camera depth in metres (negative: behind the camera); the leading
-        dimension N is present iff ``lidar2img`` is batched.
-    """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    l2i = np.asarray(lidar2img, dtype=np.float64)
-    aug = np.eye(4) if img_aug_matrix is None else np.asarray(img_aug_matrix, np.float64)
-    laug = np.eye(4) if lidar_aug_matrix is None else np.asarray(lidar_aug_matrix, np.float64)
-    hom = np.concatenate([pts, np.ones((len(pts), 1))], axis=1)  # (P, 4)
-    orig = hom @ np.linalg.inv(laug).T
-    proj = orig @ np.swapaxes(l2i, -1, -2)  # (..., P, 4)
-    depth = proj[..., 2]
-    safe = np.where(np.abs(depth) < 1e-9, 1e-9, depth)
-    pix = np.stack([proj[..., 0] / safe, proj[..., 1] / safe, depth,
-                    np.ones_like(depth)], axis=-1)
-    out = pix @ np.swapaxes(aug, -1, -2)
-    return out[..., :2], depth
-
-
-def lidar_depth_map(points: np.ndarray, lidar2img: np.ndarray, img_aug_matrix: np.ndarray,
-                    lidar_aug_matrix: np.ndarray | None, feature_size: Sequence[int],
-                    stride: Sequence[float], min_depth: float = 1e-3) -> np.ndarray:
-    """Nearest LiDAR depth per feature pixel of every view (BEVDepth's depth target).
-
-    Each point is projected onto every augmented image (:func:`project_points`); a point in
-    front of a camera and inside its ``(fH s_y, fW s_x)`` input falls into feature pixel
-    ``(floor(v / s_y), floor(u / s_x))``, which keeps the smallest depth of its points (the
-    surface the pixel sees, not what lies behind it).
-
-    Args:
-        points: (P, 3+) metres in the *augmented* LiDAR frame (columns beyond 3 ignored).
-        lidar2img: (N, 4, 4) ``cam2img @ lidar2cam``. img_aug_matrix: (N, 4, 4).
-        lidar_aug_matrix: (4, 4) BEV augmentation the points went through, or None.
-        feature_size: ``(fH, fW)``. stride: ``(s_y, s_x)`` image pixels per feature pixel.
-        min_depth: smallest camera depth kept, metres.
-
-    Returns:
-        (N, fH, fW) float32 metres, 0 where no point falls.
-    """
-    l2i = np.asarray(lidar2img, np.float64)
-    aug = np.asarray(img_aug_matrix, np.float64)
-    if l2i.ndim != 3 or l2i.shape[1:] != (4, 4) or aug.shape != l2i.shape:
-        raise ValueError(f'lidar2img and img_aug_matrix must be (N, 4, 4), got {l2i.shape} and '
-                         f'{aug.shape}')
-    pts = np.asarray(points, np.float64)
-    if pts.ndim != 2 or pts.shape[1] < 3:
-        raise ValueError(f'points must be (P, 3+), got {pts.shape}')
-    f_h, f_w = int(feature_size[0]), int(feature_size[1])
-    s_y, s_x = float(stride[0]), float(stride[1])
-    uv, depth = project_points(pts[:, :3], l2i, aug, lidar_aug_matrix)  # (N, P, 2), (N, P)
-    keep = (depth > min_depth) & (uv[..., 0] >= 0) & (uv[..., 0] < f_w * s_x) & \
-        (uv[..., 1] >= 0) & (uv[..., 1] < f_h * s_y)
-    view, idx = np.nonzero(keep)
-    col = (uv[view, idx, 0] / s_x).astype(np.int64)
-    row = (uv[view, idx, 1] / s_y).astype(np.int64)
-    out = np.full(len(l2i) * f_h * f_w, np.inf)
-    np.minimum.at(out, (view * f_h + row) * f_w + col, depth[view, idx])
-    out[np.isinf(out)] = 0.0
-    return out.reshape(len(l2i), f_h, f_w).astype(np.float32)
 
 
 def bev_aug_matrix(rotation: float = 0.0, scale: float = 1.0,
@@ -393,3 +250,34 @@ def fill_polygons(shape: tuple[int, int], rings: Sequence[np.ndarray],
         col = np.clip(np.ceil(x - 0.5).astype(np.int64) - c0, 0, out_w)
         np.add.at(toggles, (rows, col), 1)
     return (np.cumsum(toggles, axis=1)[:, :out_w] % 2).astype(bool)
+
+
+def bev_pixels_per_metre(bev_range: Sequence[float], grid_size: Sequence[int]
+                         ) -> tuple[float, float]:
+    """``(S_x, S_y)`` BEV pixels per metre of a ``(H, W)`` grid over ``bev_range``.
+
+    Args:
+        bev_range: ``(x_min, y_min, x_max, y_max)`` metres.
+        grid_size: ``(H, W)`` rows (along y) and columns (along x).
+    """
+    x_min, y_min, x_max, y_max = (float(v) for v in bev_range)
+    h, w = int(grid_size[0]), int(grid_size[1])
+    return w / (x_max - x_min), h / (y_max - y_min)
+
+
+def metric_to_bev_pixels(xy: Tensor, bev_range: Sequence[float],
+                         grid_size: Sequence[int]) -> Tensor:
+    """Metric ``(x, y)`` -> continuous BEV pixel ``(u, v)`` (u = column, v = row).
+
+    Args:
+        xy (Tensor[..., 2]): metres in the augmented LiDAR frame.
+        bev_range: ``(x_min, y_min, x_max, y_max)`` metres.
+        grid_size: ``(H, W)``.
+
+    Returns:
+        Tensor[..., 2]: ``((x - x_min) S_x, (y - y_min) S_y)``; pixel ``(r, c)`` has its centre
+        at ``(c + 0.5, r + 0.5)``.
+    """
+    sx, sy = bev_pixels_per_metre(bev_range, grid_size)
+    return torch.stack([(xy[..., 0] - float(bev_range[0])) * sx,
+                        (xy[..., 1] - float(bev_range[1])) * sy], dim=-1)

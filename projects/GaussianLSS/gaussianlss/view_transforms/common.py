@@ -34,9 +34,9 @@ from mmcv.cnn import ConvModule
 from mmengine.model import BaseModule
 from torch import Tensor, nn
 
+from ..geometry import CameraRays, camera_rays, resolve_feature_stride
 from ..structures import CameraInputs, ViewTransformAux, ViewTransformResult, metainfo_dicts
 from ..weight_init import check_conv_init, reset_convs_to_pytorch_default
-from .camera_geometry import CameraRays, camera_rays, resolve_feature_stride
 
 __all__ = ['ViewTransformBase', 'Bottleneck', 'make_branch', 'make_bev_convs', 'MultiScaleFusion',
            'bilinear_matrix', 'depth_bin_centers', 'parse_bev_scales']
@@ -489,7 +489,7 @@ class ViewTransformBase(BaseModule):
         """float32 rays through the centres of the ``(fH, fW)`` feature pixels of every view;
         the stride is ``feature_stride``, else ``image_size``, else the cameras' input size
         over the feature size. The matrices are combined in float64
-        (:func:`.camera_geometry.camera_rays`), whatever their dtype."""
+        (:func:`..geometry.camera_rays`), whatever their dtype."""
         image_size = self.image_size if self.image_size is not None or \
             self.feature_stride is not None else cameras.image_size
         stride = resolve_feature_stride(feature_size, image_size, self.feature_stride)

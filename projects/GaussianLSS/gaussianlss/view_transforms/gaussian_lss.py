@@ -2,7 +2,7 @@ r"""GaussianLSS view transformer: per-pixel depth distributions as BEV Gaussians
 
 Every feature pixel of every view predicts a feature vector, a categorical depth
 distribution ``p`` over ``D`` bin centres ``d_1..d_D`` and an opacity. Its ray
-``X(d) = o + d r`` (exact inverse of the camera model, :mod:`.camera_geometry`) turns the depth
+``X(d) = o + d r`` (exact inverse of the camera model, :mod:`..geometry.camera`) turns the depth
 distribution into 3D points ``X_i = X(d_i)`` with weights ``p_i`` and hence into one Gaussian
 
 .. math::
@@ -10,7 +10,8 @@ distribution into 3D points ``X_i = X(d_i)`` with weights ``p_i`` and hence into
     \Sigma = \frac{k^2}{9} \sum_i p_i (X_i - \mu)(X_i - \mu)^T .
 
 Because the ``X_i`` lie on one ray, ``X_i - \mu = (d_i - \bar d) r`` with the depth mean
-``\bar d = \sum p_i d_i`` and variance ``\sigma_d^2 = \sum p_i (d_i - \bar d)^2``, so
+``\bar d = \sum p_i d_i`` and variance ``\sigma_d^2 = \sum p_i (d_i - \bar d)^2``
+(:func:`..geometry.depth_moments`), so
 
 .. math::
     \mu = o + \bar d\, r, \qquad \Sigma = \frac{k^2}{9} \sigma_d^2\, r r^T ,
@@ -43,13 +44,13 @@ from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
 from gaussianlss_ops import rasterize_bev_gaussians
-from .camera_geometry import CameraRays, bev_pixels_per_metre
+from ..geometry import CameraRays, bev_pixels_per_metre, depth_moments
 from ..structures import ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
-__all__ = ['GaussianLSSTransform', 'depth_moments', 'point_set_gaussians', 'ray_gaussians',
-           'gaussians_to_bev', 'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions',
-           'scale_grad', 'authors_mean_grad_factors']
+__all__ = ['GaussianLSSTransform', 'point_set_gaussians', 'ray_gaussians', 'gaussians_to_bev',
+           'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions', 'scale_grad',
+           'authors_mean_grad_factors']
 
 
 class _ScaleGrad(torch.autograd.Function):
@@ -89,28 +90,6 @@ def authors_mean_grad_factors(grid_size: Sequence[int]) -> tuple[float, float]:
     """
     h, w = grid_size
     return 0.5 * float(w), 0.5 * float(h)
-
-
-def depth_moments(depth_probs: Tensor, depth_bins: Tensor) -> tuple[Tensor, Tensor]:
-    r"""Mean and variance of per-pixel depth distributions.
-
-    ``\bar d = \sum_i p_i d_i``, ``\sigma_d^2 = \sum_i p_i (d_i - \bar d)^2`` (the centred form:
-    no cancellation for peaked distributions far away).
-
-    Args:
-        depth_probs (Tensor[B, N, D, fH, fW]): probabilities over the bins (dim 2 sums to 1).
-        depth_bins (Tensor[D]): bin centres, metres.
-
-    Returns:
-        ``mean`` and ``var`` (Tensor[B, N, fH, fW]), metres and metres².
-    """
-    if depth_probs.dim() != 5 or depth_probs.shape[2] != depth_bins.numel():
-        raise ValueError(f'depth_probs must be (B, N, D={depth_bins.numel()}, fH, fW), got '
-                         f'{tuple(depth_probs.shape)}')
-    d = depth_bins.to(depth_probs).view(1, 1, -1, 1, 1)
-    mean = (depth_probs * d).sum(2)
-    var = (depth_probs * (d - mean.unsqueeze(2)).square()).sum(2)
-    return mean, var
 
 
 def point_set_gaussians(points: Tensor, weights: Tensor,
@@ -491,7 +470,7 @@ class GaussianLSSTransform(ViewTransformBase):
             features (Tensor[B, N, C, fH, fW]): per-pixel features.
             depth_probs (Tensor[B, N, D, fH, fW]): depth distributions over ``depth_bins``.
             opacity (Tensor[B, N, fH, fW]): in [0, 1].
-            rays: the pixels' rays (:func:`.camera_geometry.camera_rays`).
+            rays: the pixels' rays (:func:`..geometry.camera_rays`).
             extent (Tensor[B, N, fH, fW]): metres, the spread along the ray; required with
                 ``spread='predicted'`` (it replaces the distribution's standard deviation),
                 not accepted otherwise.

@@ -3,7 +3,7 @@ r"""Lift-Splat-Shoot baseline on the same camera geometry and BEV grid as Gaussi
 Per feature pixel a conv predicts ``D`` depth logits and a ``C``-dim context ``f``; the
 lifted feature of depth bin ``i`` is ``p_i f`` (softmax depth times context, the outer product
 of LSS / BEVFusion's ``LSSTransform``) at the point ``X_i = o + d_i r`` of the pixel's ray
-(:mod:`.camera_geometry`, the exact inverse of the camera model incl. augmentation). The
+(:mod:`..geometry.camera`, the exact inverse of the camera model incl. augmentation). The
 points are sum-pooled into the BEV cells that contain them,
 
 .. math::
@@ -20,7 +20,7 @@ import torch
 from mmdet3d.registry import MODELS
 from torch import Tensor
 
-from .camera_geometry import CameraRays, metric_to_bev_pixels
+from ..geometry import CameraRays, depth_moments, metric_to_bev_pixels
 from ..structures import ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
@@ -31,7 +31,7 @@ def lss_bev_indices(points: Tensor, bev_range: Sequence[float], grid_size: Seque
                     z_range: Sequence[float] | None = None) -> tuple[Tensor, Tensor]:
     """BEV cell of every lifted point.
 
-    A point at continuous BEV pixel ``(u, v)`` (:func:`.camera_geometry.metric_to_bev_pixels`)
+    A point at continuous BEV pixel ``(u, v)`` (:func:`..geometry.metric_to_bev_pixels`)
     lies in cell ``(floor(v), floor(u))``.
 
     Args:
@@ -166,7 +166,7 @@ class LSSBaselineTransform(ViewTransformBase):
             maps.append(out.view(b, size[0], size[1], c).permute(0, 3, 1, 2).contiguous())
             if size == self.output_size:
                 kept_finest = int(sel.numel())
-        mean = (probs * self.depth_bins.to(dtype).view(1, 1, -1, 1, 1)).sum(2)
+        mean, _ = depth_moments(probs, self.depth_bins)
         aux = ViewTransformAux(depth=probs.detach(), depth_mean=mean.detach(),
                                num_points=int(pts.shape[:-1].numel()),
                                num_points_kept=kept_finest)

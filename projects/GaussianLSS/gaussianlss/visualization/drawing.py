@@ -1,7 +1,7 @@
 r"""Pictures of camera images, BEV maps, Gaussians and boxes (numpy + OpenCV, BGR uint8).
 
 Display convention: a BEV map is stored with rows along +y (forward) and columns along +x
-(right) (``datasets/geometry.py``); pictures flip the rows so that forward is up. A point of
+(right) (:mod:`..geometry`); pictures flip the rows so that forward is up. A point of
 BEV pixel units ``(u, v)`` (``u`` along columns, ``v`` along rows) of an ``(H, W)`` grid is
 drawn at the display point ``(u s, (H - v) s)`` for a display scale ``s``; flipping the rows
 negates the covariance term ``\sigma_{uv}``.
@@ -262,7 +262,7 @@ def draw_projected_boxes(image: np.ndarray, corners_uv: np.ndarray, depths: np.n
 
     Args:
         image: (H, W, 3) uint8 BGR.
-        corners_uv: (M, 8, 2) corner pixels of the image (``geometry.project_points``).
+        corners_uv: (M, 8, 2) corner pixels of the image (:func:`..geometry.project_points_np`).
         depths: (M, 8) camera depths in metres.
         colors: one BGR colour, or M of them.
         min_depth: metres.

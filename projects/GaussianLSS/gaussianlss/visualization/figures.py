@@ -86,7 +86,7 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
     Returns:
         (H, W, 3) uint8 BGR picture.
     """
-    from ..datasets.geometry import box_bev_corners, project_points
+    from ..geometry import box_bev_corners, project_points_np
 
     has_det = 'pred_instances_3d' in sample
     has_seg = 'pred_bev' in sample and (hasattr(sample.pred_bev, 'seg') or
@@ -111,8 +111,8 @@ def result_figure(sample: Any, imgs: Any, score_thr: float = 0.1,
         meta = sample.metainfo
         if len(boxes) and 'lidar2img' in meta:
             # the predictions are in the sample's original LiDAR frame: no BEV augmentation
-            uv, depth = project_points(_cuboid_corners(boxes), meta['lidar2img'],
-                                       meta.get('img_aug_matrix'))
+            uv, depth = project_points_np(_cuboid_corners(boxes), meta['lidar2img'],
+                                          meta.get('img_aug_matrix'))
             cams = [draw_projected_boxes(im, uv[v].reshape(-1, 8, 2),
                                          depth[v].reshape(-1, 8), PRED_COLOR)
                     for v, im in enumerate(cams)]

@@ -1,6 +1,6 @@
 """BEV augmentation stage: rotation, scale, translation and flips of the LiDAR/BEV frame.
 
-The augmentation is one 4x4 similarity ``M`` (:func:`..geometry.bev_aug_matrix`), applied to
+The augmentation is one 4x4 similarity ``M`` (:func:`...geometry.bev_aug_matrix`), applied to
 the gt boxes (and points, if loaded) and composed onto ``results['lidar_aug_matrix']``
 (``X_aug = lidar_aug_matrix @ X_orig``). The images are not touched: the view transformer
 un-does ``M`` when lifting pixels (``inv(lidar_aug_matrix)``), so the BEV features come out in
@@ -16,7 +16,7 @@ import torch
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import bev_aug_matrix, check_bev_similarity, transform_boxes_bev
+from ...geometry import bev_aug_matrix, check_bev_similarity, transform_boxes_bev
 
 __all__ = ['GaussianLSSBEVAug', 'apply_bev_matrix']
 

@@ -2,7 +2,7 @@
 
 The targets of GaussianLSS/CVT/PointBeV (binary segmentation, centerness, offset to the object
 centre, per-pixel visibility token), rasterised in mmdet3d's (augmented) LiDAR frame on the
-grid of :class:`..geometry.BEVGrid` (row ``r`` <-> y, column ``c`` <-> x, pixel ``(r, c)`` has
+grid of :class:`...geometry.BEVGrid` (row ``r`` <-> y, column ``c`` <-> x, pixel ``(r, c)`` has
 its centre at ``q = (u, v) = (c + 0.5, r + 0.5)`` in continuous BEV pixel units, i.e.
 ``x = x_min + (c + 0.5) res``).
 
@@ -21,7 +21,7 @@ Fill rules (``fill_rule``):
   least one pixel. Where boxes of a group overlap, offset and visibility are those of the box
   that comes **last** in the input order (the official code overwrites in drawing order).
 * ``'center_inside'``: ``P_k`` = the pixels whose centre ``q`` lies inside the exact footprint
-  (:func:`..geometry.fill_polygons`), plus the pixel ``(floor(o_v), floor(o_u))`` holding the
+  (:func:`...geometry.fill_polygons`), plus the pixel ``(floor(o_v), floor(o_u))`` holding the
   centre, so boxes thinner than a pixel still leave a target. Where boxes overlap, offset and
   visibility are those of the box whose centre is **nearest** ``q`` (the first such box on a
   tie).
@@ -53,7 +53,7 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import BEVGrid, box_bev_corners, fill_polygons
+from ...geometry import BEVGrid, box_bev_corners, fill_polygons
 
 __all__ = ['GaussianLSSBEVTargets', 'rasterize_bev_targets', 'DEFAULT_BEV_GROUPS',
            'FILL_RULES', 'CENTER_EXTENTS']

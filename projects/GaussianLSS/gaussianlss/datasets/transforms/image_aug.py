@@ -1,9 +1,9 @@
 """Image augmentation stage: resize, crop or stretch, flip, rotate, with an exact camera model.
 
-Every view gets one affine ``A`` (see :func:`..geometry.image_aug_affine`) in continuous pixel
+Every view gets one affine ``A`` (see :func:`...geometry.image_aug_affine`) in continuous pixel
 coordinates (pixel centres at +0.5), composed onto the view's ``img_aug_matrix`` (BEVFusion
 layout). Hence, for a point ``X`` of the (augmented) LiDAR frame,
-:func:`..geometry.project_points` lands on the augmented pixel showing ``X``.
+:func:`...geometry.project_points_np` lands on the augmented pixel showing ``X``.
 
 Pixels: with ``interpolation='nearest'`` one ``cv2.warpAffine`` (nearest) of the source by
 ``A`` itself, so output pixel ``(i, j)`` shows source pixel ``floor(A^-1 (j + .5, i + .5))``;
@@ -40,7 +40,7 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import affine3_to_aug4, image_aug_affine
+from ...geometry import affine3_to_aug4, image_aug_affine
 
 __all__ = ['GaussianLSSImageAug']
 

@@ -17,7 +17,7 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import lidar_depth_map
+from ...geometry import lidar_depth_map
 
 __all__ = ['GaussianLSSLidarDepth']
 
@@ -29,7 +29,7 @@ class GaussianLSSLidarDepth(BaseTransform):
     Reads ``points`` (mmdet3d points or an (P, 3+) array, augmented LiDAR frame),
     ``lidar2img`` and ``img_aug_matrix`` (N, 4, 4), ``lidar_aug_matrix`` (4, 4, identity if
     absent) and ``img_shape`` ``(H, W)``. Writes ``gt_depth`` (N, H / s, W / s) float32
-    metres, 0 where no point falls (:func:`..geometry.lidar_depth_map`).
+    metres, 0 where no point falls (:func:`...geometry.lidar_depth_map`).
 
     Args:
         feature_stride: image pixels per feature pixel of the view transformer's input (8 for

@@ -3,7 +3,7 @@
 For each sample the map records around the ego are taken from ``NuScenesMap`` (one per
 ``(data_root, location)``, cached per process together with the records' geometry as numpy
 arrays), mapped from global to the augmented LiDAR frame and drawn with cv2 on the grid of
-``datasets/geometry.py`` (BEVGrid)::
+:class:`...geometry.BEVGrid`::
 
     X_bev = lidar_aug_matrix @ inv(ego2global @ lidar2ego) @ [x_g, y_g, z_ground, 1]
 
@@ -16,7 +16,7 @@ centres on integers).
 Polygon layers (``fill_rule``), one polygon after the other in the map file's record order:
 
 * ``'center_inside'`` (default): a pixel is set when its centre lies inside the polygon
-  (:func:`..geometry.fill_polygons`, even-odd over the polygon's rings, so its holes are cut;
+  (:func:`...geometry.fill_polygons`, even-odd over the polygon's rings, so its holes are cut;
   a centre on a left/bottom edge is inside, on a right/top edge outside); polygons are OR-ed.
 * ``'fillpoly'`` (the rule of the nuScenes devkit's ``NuScenesMap.get_map_mask``, which the
   authors' code calls): the vertices are rounded, ``a = round(p - 0.5)`` (numpy, half to
@@ -47,7 +47,7 @@ import numpy as np
 from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
-from ..geometry import BEVGrid, fill_polygons
+from ...geometry import BEVGrid, fill_polygons
 
 __all__ = ['GaussianLSSMapLayers', 'MAP_POLYGON_LAYERS', 'MAP_LINE_LAYERS', 'map_file_path',
            'MAP_FILL_RULES', 'LINE_VERTEX_RULES']
