@@ -26,6 +26,7 @@ from mmdet3d.registry import METRICS
 from mmengine.evaluator import BaseMetric
 from mmengine.logging import MMLogger
 
+from ..geometry import bev_pixel_centers
 from ..losses import check_min_visibility, min_visibility_for, visibility_valid_mask
 
 __all__ = ['BEVIoUMetric', 'bev_confusion_counts']
@@ -128,10 +129,7 @@ class BEVIoUMetric(BaseMetric):
         if bev_range is None or res is None:
             raise KeyError('BEVIoUMetric with distances needs bev_range and bev_resolution in '
                            'the data sample metainfo (GaussianLSSBEVTargets writes them)')
-        x_min, y_min = float(bev_range[0]), float(bev_range[1])
-        h, w = shape
-        ys = y_min + (torch.arange(h, device=device, dtype=torch.float64) + 0.5) * float(res)
-        xs = x_min + (torch.arange(w, device=device, dtype=torch.float64) + 0.5) * float(res)
+        xs, ys = bev_pixel_centers(bev_range, res, shape, device)
         dist = torch.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
         return [dist >= d for d in self.distances]
 

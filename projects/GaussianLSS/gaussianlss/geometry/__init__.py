@@ -41,7 +41,8 @@ Submodules (everything is re-exported here: import from the package):
 
 * :mod:`.bev` — the BEV frame. numpy: :class:`BEVGrid`, :func:`bev_aug_matrix`,
   :func:`check_bev_similarity`, :func:`transform_boxes_bev`, :func:`box_bev_corners`,
-  :func:`fill_polygons`; torch: :func:`bev_pixels_per_metre`, :func:`metric_to_bev_pixels`.
+  :func:`fill_polygons`; torch: :func:`bev_pixels_per_metre`, :func:`metric_to_bev_pixels`,
+  :func:`bev_pixel_centers`.
 * :mod:`.camera` — the camera chain. numpy: :func:`image_aug_affine`, :func:`affine3_to_aug4`,
   :func:`project_points_np`; torch: :func:`project_points` (its twin), the exact inverse
   :func:`unproject_pixels` and :func:`camera_rays` (:class:`CameraRays`, :func:`ray_matrices`,
@@ -52,8 +53,9 @@ Submodules (everything is re-exported here: import from the package):
   :func:`depth_moments_np`; torch: :func:`depth_moments` (mean and variance of a depth
   distribution; its numpy twin computes the same formula).
 """
-from .bev import (BEVGrid, bev_aug_matrix, bev_pixels_per_metre, box_bev_corners,
-                  check_bev_similarity, fill_polygons, metric_to_bev_pixels, transform_boxes_bev)
+from .bev import (BEVGrid, bev_aug_matrix, bev_pixel_centers, bev_pixels_per_metre,
+                  box_bev_corners, check_bev_similarity, fill_polygons, metric_to_bev_pixels,
+                  transform_boxes_bev)
 from .camera import (CameraRays, affine3_to_aug4, camera_rays, check_img_aug_matrix,
                      check_lidar_aug_matrix, feature_pixel_centers, image_aug_affine,
                      lidar2img_from_intrinsics, project_points, project_points_np, ray_matrices,
@@ -64,6 +66,7 @@ __all__ = [
     # bev
     'BEVGrid', 'bev_aug_matrix', 'check_bev_similarity', 'transform_boxes_bev',
     'box_bev_corners', 'fill_polygons', 'bev_pixels_per_metre', 'metric_to_bev_pixels',
+    'bev_pixel_centers',
     # camera
     'image_aug_affine', 'affine3_to_aug4', 'project_points_np', 'project_points',
     'unproject_pixels', 'camera_rays', 'CameraRays', 'ray_matrices', 'feature_pixel_centers',

@@ -22,6 +22,7 @@ from torch import Tensor
 __all__ = [
     'BEVGrid', 'bev_aug_matrix', 'check_bev_similarity', 'transform_boxes_bev',
     'box_bev_corners', 'fill_polygons', 'bev_pixels_per_metre', 'metric_to_bev_pixels',
+    'bev_pixel_centers',
 ]
 
 
@@ -281,3 +282,25 @@ def metric_to_bev_pixels(xy: Tensor, bev_range: Sequence[float],
     sx, sy = bev_pixels_per_metre(bev_range, grid_size)
     return torch.stack([(xy[..., 0] - float(bev_range[0])) * sx,
                         (xy[..., 1] - float(bev_range[1])) * sy], dim=-1)
+
+
+def bev_pixel_centers(bev_range: Sequence[float], resolution: float, shape: Sequence[int],
+                      device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
+    """Metric coordinates of the pixel centres of an ``(H, W)`` BEV map (torch, float64).
+
+    The torch counterpart of :meth:`BEVGrid.pixel_centers` for a map of a given shape.
+
+    Args:
+        bev_range: ``(x_min, y_min, ...)`` metres (only the minima are read).
+        resolution: metres per pixel.
+        shape: ``(H, W)`` rows (along y) and columns (along x).
+
+    Returns:
+        ``xs`` (Tensor[W]) ``x_min + (c + 0.5) res`` of the columns and ``ys`` (Tensor[H])
+        ``y_min + (r + 0.5) res`` of the rows, metres.
+    """
+    x_min, y_min = float(bev_range[0]), float(bev_range[1])
+    h, w = int(shape[0]), int(shape[1])
+    ys = y_min + (torch.arange(h, device=device, dtype=torch.float64) + 0.5) * float(resolution)
+    xs = x_min + (torch.arange(w, device=device, dtype=torch.float64) + 0.5) * float(resolution)
+    return xs, ys
