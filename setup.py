@@ -143,6 +143,7 @@ def main():
         packages=['gaussianlss_ops'] + find_namespace_packages(
             include=['projects.GaussianLSS.gaussianlss', 'projects.GaussianLSS.gaussianlss.*',
                      'projects.GaussianLSS.gaussianlss_tools',
+                     'projects.GaussianLSS.gaussianlss_tools.*',
                      'projects.GaussianLSS.nuscenes_synthetic']),
         package_dir={'gaussianlss_ops': 'ops'},
         ext_modules=make_extensions(),

@@ -29,7 +29,7 @@ def _model(cfg, seed=0):
 
 
 def _inputs(model, cfg, batch_size):
-    from projects.GaussianLSS.gaussianlss.deployment import inputs_from_batch
+    from projects.GaussianLSS.gaussianlss_tools.deployment import inputs_from_batch
     from projects.GaussianLSS.gaussianlss_tools import tool_utils
     batch = next(iter(tool_utils.build_loader(cfg, 'test', batch_size=batch_size)))
     with torch.no_grad():
@@ -37,7 +37,7 @@ def _inputs(model, cfg, batch_size):
 
 
 def _max_diffs(model, path, inputs):
-    from projects.GaussianLSS.gaussianlss.deployment.runtime import compare_with_eager
+    from projects.GaussianLSS.gaussianlss_tools.deployment.runtime import compare_with_eager
     return compare_with_eager(model, path, inputs, threads=1)
 
 
@@ -45,7 +45,7 @@ def _max_diffs(model, path, inputs):
 def seg(tiny_nuscenes_root, tmp_path_factory):
     """The quickstart segmentor (alpha blending) exported at batch 2, custom node."""
     need_custom_ops()
-    from projects.GaussianLSS.gaussianlss.deployment import export_onnx
+    from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx
     cfg = _load(SEG_CFG, tiny_nuscenes_root)
     model = _model(cfg)
     inputs, _ = _inputs(model, cfg, 2)
@@ -56,7 +56,7 @@ def seg(tiny_nuscenes_root, tmp_path_factory):
 def test_segmentor_export_checker_metadata_and_graph(seg):
     import onnx
 
-    from projects.GaussianLSS.gaussianlss.deployment import INPUT_NAMES, read_metadata
+    from projects.GaussianLSS.gaussianlss_tools.deployment import INPUT_NAMES, read_metadata
     _, _, path = seg
     model = onnx.load(str(path))
     onnx.checker.check_model(model, full_check=True)
@@ -85,8 +85,8 @@ def test_sum_blend_segmentor_standard_lowering_matches_eager(tiny_nuscenes_root,
     need_onnx()
     import onnx
 
-    from projects.GaussianLSS.gaussianlss.deployment import export_onnx, read_metadata
-    from projects.GaussianLSS.gaussianlss.deployment.runtime import uses_custom_ops
+    from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx, read_metadata
+    from projects.GaussianLSS.gaussianlss_tools.deployment.runtime import uses_custom_ops
     cfg = _load(SEG_CFG, tiny_nuscenes_root, {'model.view_transform.blend': 'sum'})
     model = _model(cfg)
     inputs, _ = _inputs(model, cfg, 2)
@@ -101,7 +101,7 @@ def test_sum_blend_segmentor_standard_lowering_matches_eager(tiny_nuscenes_root,
 
 
 def test_standard_splat_of_an_alpha_model_is_a_clear_error(seg, tmp_path):
-    from projects.GaussianLSS.gaussianlss.deployment import export_onnx
+    from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx
     cfg, model, _ = seg
     inputs, _ = _inputs(model, cfg, 1)
     with pytest.raises(ValueError, match="only possible for blend='sum'.*blend='alpha'"):
@@ -111,8 +111,8 @@ def test_standard_splat_of_an_alpha_model_is_a_clear_error(seg, tmp_path):
 
 def test_detector_head_maps_and_boxes_match_eager(tiny_nuscenes_root, tmp_path):
     need_custom_ops()
-    from projects.GaussianLSS.gaussianlss.deployment import export_onnx, read_metadata
-    from projects.GaussianLSS.gaussianlss.deployment.runtime import OnnxPredictor
+    from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx, read_metadata
+    from projects.GaussianLSS.gaussianlss_tools.deployment.runtime import OnnxPredictor
     from projects.GaussianLSS.gaussianlss_tools import tool_utils
     cfg = _load(DET_CFG, tiny_nuscenes_root)
     model = _model(cfg)

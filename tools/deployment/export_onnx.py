@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     import torch
 
-    from projects.GaussianLSS.gaussianlss.deployment import (check_splat_mode, export_onnx,
+    from projects.GaussianLSS.gaussianlss_tools.deployment import (check_splat_mode, export_onnx,
                                                              inputs_from_batch)
 
     if args.threads is not None:
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> dict:
           f'{args.splat}, batch {batch}), onnx.checker: ok')
     result = dict(path=str(path), splat=args.splat)
     if not args.no_verify:
-        from projects.GaussianLSS.gaussianlss.deployment.runtime import compare_with_eager
+        from projects.GaussianLSS.gaussianlss_tools.deployment.runtime import compare_with_eager
         diffs = compare_with_eager(model, path, inputs, args.threads)
         worst = max(diffs.values()) if diffs else 0.0
         print(f'export_onnx: ONNX Runtime vs PyTorch eager on the example batch: max abs '

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     import torch
 
-    from projects.GaussianLSS.gaussianlss.deployment.runtime import evaluate
+    from projects.GaussianLSS.gaussianlss_tools.deployment.runtime import evaluate
 
     if not osp.isfile(args.onnx):
         raise FileNotFoundError(f'ONNX file not found: {args.onnx}')

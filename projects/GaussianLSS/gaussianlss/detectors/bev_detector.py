@@ -330,7 +330,7 @@ class GaussianLSSBEVDet(CameraBEVBase):
         """The data samples of :meth:`predict` from the head's decoded boxes (``results``:
         one ``InstanceData(bboxes_3d, scores_3d, labels_3d)`` per sample, in the augmented
         frame) and the segmentation head's logits. Also what the ONNX Runtime evaluation
-        (``gaussianlss.deployment``) calls after decoding the exported head maps."""
+        (``gaussianlss_tools.deployment``) calls after decoding the exported head maps."""
         if len(results) != len(batch_data_samples):
             raise ValueError(f'GaussianLSSBEVDet: bbox_head.predict returned {len(results)} '
                              f'results for {len(batch_data_samples)} samples')

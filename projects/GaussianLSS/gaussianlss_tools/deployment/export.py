@@ -35,7 +35,7 @@ from typing import Any, Iterator, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..structures import CameraInputs
+from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 
 __all__ = ['INPUT_NAMES', 'OPSET', 'SegmentorExport', 'DetectorExport', 'export_module',
            'model_kind', 'inputs_from_batch', 'export_onnx', 'small_inverse_symbolics',
@@ -120,8 +120,8 @@ class DetectorExport(_ExportBase):
 
 def model_kind(model: nn.Module) -> str:
     """``'segmentor'`` or ``'detector'`` (the models the export supports)."""
-    from ..detectors import GaussianLSSBEVDet
-    from ..segmentors import GaussianLSSSegmentor
+    from projects.GaussianLSS.gaussianlss.detectors import GaussianLSSBEVDet
+    from projects.GaussianLSS.gaussianlss.segmentors import GaussianLSSSegmentor
 
     if isinstance(model, GaussianLSSSegmentor):
         return 'segmentor'

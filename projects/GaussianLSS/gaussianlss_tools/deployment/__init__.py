@@ -2,7 +2,7 @@
 exported files in ONNX Runtime on the CPU (:mod:`.runtime`); docs/deployment.md.
 
 Not imported by the plugin package (it needs ``onnx`` / ``onnxruntime`` only when used):
-``from projects.GaussianLSS.gaussianlss.deployment import export_onnx``.
+``from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx``.
 """
 from .export import (INPUT_NAMES, DetectorExport, SegmentorExport, check_splat_mode,
                      export_module, export_onnx, inputs_from_batch, model_kind, read_metadata)
