@@ -4,7 +4,7 @@ Usage::
 
     python tools/detection_quickstart.py [--data-root data/nuscenes_synthetic] [--work-dir
         work_dirs/detection_quickstart] [--epochs N] [--seed S] [--detectors NAME ...]
-        [--train-on-eval] [--threads N] [--cfg-options key=value ...]
+        [--train-on-eval] [--threads N] [--config FILE] [--cfg-options key=value ...]
 
 The detectors (``configs/quickstart/``) share the backbone (RegNetX-200MF, random init), the
 96x256 images, the 32-channel image features, the data pipeline, the optimiser and the
@@ -23,7 +23,8 @@ held-out mini_val scenes with mmdet3d's ``NuScenesMetric`` (the devkit's NDS and
 dataset is generated and converted first when ``--data-root`` has none (as
 ``tools/quickstart.py``). Written into ``--work-dir``: one folder per detector (its config,
 log, checkpoint, ``results_nusc.json``) and ``results.json`` with every metric and wall time;
-the table is printed at the end.
+the table is printed at the end. ``--config`` trains another config in the place of the one
+detector given to ``--detectors`` (e.g. ``configs/quickstart/bevdet_cbgs_quickstart_cpu.py``).
 """
 from __future__ import annotations
 
@@ -71,27 +72,48 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         'detector can memorise what it is scored on')
     p.add_argument('--threads', type=int, default=1,
                    help='torch intra-op threads of the main process (see tools/quickstart.py)')
+    p.add_argument('--config', default=None,
+                   help="a config to train instead of the detector's own (one detector only)")
     p.add_argument('--cfg-options', nargs='+', action=DictAction,
                    help='overrides applied to every detector')
     args = p.parse_args(argv)
     if args.epochs < 1 or args.threads < 1:
         p.error(f'--epochs and --threads must be >= 1 (got {args.epochs}, {args.threads})')
+    if args.config is not None:
+        if len(args.detectors) != 1:
+            p.error(f'--config replaces the config of one detector: give one to --detectors '
+                    f'(got {args.detectors})')
+        if not Path(args.config).is_file():
+            p.error(f'--config {args.config}: no such file')
     return args
+
+
+def config_path(name: str, args: argparse.Namespace) -> Path:
+    """The detector's config, or ``--config``."""
+    return Path(args.config).resolve() if args.config else DETECTORS[name]
+
+
+def shown(path: Path) -> str:
+    """``path`` relative to the repository when inside it."""
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
 
 
 def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> dict:
     from mmengine.runner import Runner
 
-    cfg = load_cfg(DETECTORS[name], root, work_dir, seed=args.seed, epochs=args.epochs,
+    config = config_path(name, args)
+    cfg = load_cfg(config, root, work_dir, seed=args.seed, epochs=args.epochs,
                    cfg_options=args.cfg_options)
     if args.train_on_eval:
-        cfg.train_dataloader.dataset.ann_file = cfg.val_dataloader.dataset.ann_file
+        train_set = cfg.train_dataloader.dataset
+        while 'dataset' in train_set:  # a wrapper (GaussianLSSCBGSDataset): the frames inside
+            train_set = train_set.dataset
+        train_set.ann_file = cfg.val_dataloader.dataset.ann_file
     # evaluated once, by Runner.test below (the train loop would also validate after its
     # last epoch, whatever val_interval says)
     cfg.val_cfg = cfg.val_dataloader = cfg.val_evaluator = None
     cfg.dump(str(work_dir / 'config.py'))
-    log(f'{name}: training for {args.epochs} epochs '
-        f'({DETECTORS[name].relative_to(REPO_ROOT)}) ...')
+    log(f'{name}: training for {args.epochs} epochs ({shown(config)}) ...')
     t = time.perf_counter()
     runner = Runner.from_cfg(cfg)
     runner.train()
@@ -105,7 +127,7 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
     if missing:
         raise KeyError(f'{name}: the test metrics have no {missing}; got {sorted(metrics)}')
     params = sum(p.numel() for p in runner.model.parameters())
-    return dict(config=str(DETECTORS[name].relative_to(REPO_ROOT)), nds=metrics[NDS_KEY],
+    return dict(config=shown(config), nds=metrics[NDS_KEY],
                 map=metrics[MAP_KEY], metrics=metrics, iterations=iters, params=params,
                 train_s=train_s, test_s=test_s)
 

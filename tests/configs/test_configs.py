@@ -71,8 +71,10 @@ def test_config_loads_and_builds(path):
         assert model.view_transform.out_channels == vt.out_channels
         assert hasattr(model, 'pts_bbox_head') or hasattr(model, 'bbox_head')
     # image size of the model and the pipelines agree
-    final = [t.final_size for t in cfg.train_dataloader.dataset.pipeline
-             if t.type == 'GaussianLSSImageAug']
+    train_set = cfg.train_dataloader.dataset
+    while 'pipeline' not in train_set:  # a wrapper (GaussianLSSCBGSDataset): the set inside
+        train_set = train_set.dataset
+    final = [t.final_size for t in train_set.pipeline if t.type == 'GaussianLSSImageAug']
     assert tuple(final[0]) == tuple(m.view_transform.image_size)
     grid = [t for t in cfg.val_dataloader.dataset.pipeline if t.type == 'GaussianLSSBEVTargets']
     assert grid or 'bev_decoder' not in m, 'a segmentation config needs GaussianLSSBEVTargets'

@@ -38,6 +38,11 @@ def test_bad_arguments_stop_before_any_work(tmp_path):
         dq.parse_args(['--epochs', '0'])
     with pytest.raises(SystemExit):
         dq.parse_args(['--detectors', 'centerpoint'])
+    cbgs = 'configs/quickstart/bevdet_cbgs_quickstart_cpu.py'
+    with pytest.raises(SystemExit):  # --config replaces one detector's config
+        dq.parse_args(['--config', cbgs])
+    with pytest.raises(SystemExit):
+        dq.parse_args(['--detectors', 'bevdet', '--config', str(tmp_path / 'missing.py')])
 
 
 def test_train_on_eval_trains_on_the_evaluation_frames(tiny_nuscenes_root, tmp_path, capsys):
@@ -53,3 +58,23 @@ def test_train_on_eval_trains_on_the_evaluation_frames(tiny_nuscenes_root, tmp_p
     assert cfg.train_dataloader.dataset.ann_file.endswith('nuscenes_infos_val.pkl')
     assert summary['train_on_eval'] is True
     assert '| bevdet |' in capsys.readouterr().out
+
+
+def test_another_config_through_a_dataset_wrapper(tiny_nuscenes_root, tmp_path, capsys):
+    """--config trains the CBGS variant in the place of bevdet; --train-on-eval reaches the
+    frames inside the wrapper."""
+    from mmengine.config import Config
+
+    from tools import detection_quickstart as dq
+
+    work = tmp_path / 'cbgs'
+    summary = dq.main(['--data-root', str(tiny_nuscenes_root), '--work-dir', str(work),
+                       '--epochs', '1', '--detectors', 'bevdet', '--train-on-eval',
+                       '--config', 'configs/quickstart/bevdet_cbgs_quickstart_cpu.py'])
+    cfg = Config.fromfile(str(work / 'bevdet' / 'config.py'))
+    assert cfg.train_dataloader.dataset.type == 'GaussianLSSCBGSDataset'
+    assert cfg.train_dataloader.dataset.dataset.ann_file.endswith('nuscenes_infos_val.pkl')
+    result = summary['results']['bevdet']
+    assert result['config'] == 'configs/quickstart/bevdet_cbgs_quickstart_cpu.py'
+    assert '| bevdet | `configs/quickstart/bevdet_cbgs_quickstart_cpu.py` |' in \
+        capsys.readouterr().out
