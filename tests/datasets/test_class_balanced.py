@@ -2,6 +2,7 @@
 own seeded draws and the sampler's per-sample seeds passed through."""
 from __future__ import annotations
 
+import contextlib
 import logging
 import random
 from collections import Counter
@@ -38,6 +39,23 @@ class _Frames(SeededSamplesMixin, BaseDataset):
         return idx, float(np.random.rand())
 
 
+@contextlib.contextmanager
+def mmengine_warnings():
+    """The warnings mmengine's current logger emits inside the block (a list)."""
+    messages: list[str] = []
+
+    class Collect(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    logger, handler = MMLogger.get_current_instance(), Collect(level=logging.WARNING)
+    logger.addHandler(handler)
+    try:
+        yield messages
+    finally:
+        logger.removeHandler(handler)
+
+
 # cars in every frame, buses in two, trailers in one
 LABELS = [{0}, {0, 1}, {0}, {0, 1, 2}, {0}, {0}, {0}, {0}]
 
@@ -70,18 +88,8 @@ def test_a_class_without_frames_is_left_out_with_a_warning():
     labels = [{0}, {0, 1}, {0}, {0}]  # no trailer
     with pytest.raises(ZeroDivisionError):  # what upstream does
         CBGSDataset(_Frames(labels))
-    warnings: list[str] = []
-
-    class Collect(logging.Handler):
-        def emit(self, record):
-            warnings.append(record.getMessage())
-
-    logger, handler = MMLogger.get_current_instance(), Collect(level=logging.WARNING)
-    logger.addHandler(handler)
-    try:
+    with mmengine_warnings() as warnings:
         ds = GaussianLSSCBGSDataset(_Frames(labels))
-    finally:
-        logger.removeHandler(handler)
     assert any("no training frame holds ['trailer']" in w for w in warnings), warnings
     # D = 4 + 1 = 5, the share stays 1/3: int(5 / 3) = 1 draw for each present class
     assert len(ds) == 2 and 1 in ds.sample_indices
@@ -115,16 +123,6 @@ def test_the_sampler_warns_about_a_dataset_without_seeded_indices():
     once raised a TypeError from logging instead)."""
     np.random.seed(0)
     upstream = CBGSDataset(_Frames(LABELS))
-    warnings: list[str] = []
-
-    class Collect(logging.Handler):
-        def emit(self, record):
-            warnings.append(record.getMessage())
-
-    logger, handler = MMLogger.get_current_instance(), Collect(level=logging.WARNING)
-    logger.addHandler(handler)
-    try:
+    with mmengine_warnings() as warnings:
         GaussianLSSSeededSampler(upstream, seed=0)
-    finally:
-        logger.removeHandler(handler)
     assert any('CBGSDataset does not take seeded indices' in w for w in warnings), warnings
