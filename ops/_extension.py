@@ -56,6 +56,9 @@ def _load() -> None:
                 torch.ops.load_library(path)
             if not _registered():
                 raise ImportError('the library loaded but registered no gaussian_lss ops')
+            # The forward's fake-tensor implementation (a data-dependent output length).
+            from ._meta import register_abstract_forward
+            register_abstract_forward()
             _loaded = True
         except (ImportError, OSError, RuntimeError) as exc:
             _error = exc

@@ -40,8 +40,9 @@ a node whose attributes differ.
   model is a 0-dim tensor), goes through :class:`RasterizeExport`, whose ``symbolic`` adds
   the batch size as the node's sixth input, so the batch axis stays dynamic.
 
-The node's outputs ``final_T``/``n_contrib``/``state`` of the torch op (what its backward needs)
-are not exported: a graph that uses them does not export.
+The node has one output, the BEV image: the torch op's other outputs (``final_T``,
+``n_contrib``, ``tile_offsets``, ``flatten_ids``: what its backward needs) are not exported, and
+a graph that uses them does not export.
 
 **ONNX Runtime.** :func:`custom_ops_library` is the path of the custom-op library built from
 ``ops/csrc/onnxruntime/`` (``gaussianlss_ops/_onnxruntime*.so``), to pass to
@@ -123,12 +124,12 @@ def _op_symbolic(g, means, covs, features, opacities, batch_ids, batch_size, hei
         ints.append(sh._parse_arg(v, 'i'))
     out = _emit(g, means, covs, features, opacities, batch_ids, None, *ints,
                 sh._parse_arg(blend, 's'))
-    return out, None, None, None
+    return out, None, None, None, None
 
 
 def register_symbolic(opset: int = 17) -> None:
     """Register the ONNX symbolic of ``gaussian_lss::rasterize_bev_gaussians_forward`` for
-    ``opset`` (idempotent). Its ``final_T``/``n_contrib``/``state`` outputs do not export."""
+    ``opset`` (idempotent). Only its ``out`` exports (the node's one output)."""
     if opset in _SYMBOLIC_OPSETS:
         return
     torch.onnx.register_custom_op_symbolic('gaussian_lss::rasterize_bev_gaussians_forward',
@@ -145,8 +146,8 @@ class RasterizeExport(torch.autograd.Function):
     def forward(ctx, means: Tensor, covs: Tensor, features: Tensor, opacities: Tensor,
                 batch_ids: Tensor, batch_value: Tensor, batch_size: int, height: int,
                 width: int, blend: str, channels: int):  # type: ignore[override]
-        out, final_t, n_contrib, _ = torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
-            means, covs, features, opacities, batch_ids, batch_size, height, width, blend)
+        out, final_t, n_contrib = torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
+            means, covs, features, opacities, batch_ids, batch_size, height, width, blend)[:3]
         return out, final_t, n_contrib
 
     @staticmethod

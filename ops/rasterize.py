@@ -45,8 +45,29 @@ def rasterize_bev_gaussians_with_state(
 
     Returns:
         ``(out, final_T, n_contrib)``: the (B, C, H, W) image; (B, H, W) transmittance left
-        after the last composited Gaussian (ones for ``"sum"``); (B, H, W) int32 traversal
-        position of the last composited Gaussian, private to the backend that produced it.
+        after the last composited Gaussian (ones for ``"sum"``); (B, H, W) int32: 1 + the
+        position, in the list of the pixel's tile (below), of the last Gaussian composited
+        there (0 when none was).
+
+    The op itself (``torch.ops.gaussian_lss.rasterize_bev_gaussians_forward``) returns two
+    more outputs, its tile binning, which autograd saves and hands to the backward op (as
+    gsplat hands on ``isect_offsets`` / ``flatten_ids``); both backends produce them with
+    this meaning:
+
+    * ``tile_offsets`` (B, ceil(H / 16), ceil(W / 16)) int32: the pixels are binned in 16 x 16
+      tiles, numbered row-major over (sample, tile row, tile column); tile ``t``'s list is
+      ``flatten_ids[off[t]:off[t + 1]]`` with ``off = tile_offsets.flatten()`` (``E`` for the
+      end of the last tile): offsets start at 0 and never decrease;
+    * ``flatten_ids`` (E,) int32: the lists one after the other, each the indices (into the
+      N Gaussians) of the Gaussians that may reach a pixel of the tile, in compositing order
+      (by descending opacity, ties lower index first, for ``"alpha"``; by index for
+      ``"sum"``). E depends on the data, and on the backend: the CPU kernel lists only the
+      tiles that a Gaussian's 1/255 cut reaches, the CUDA kernels every tile of its
+      footprint's bounding box (so ``n_contrib`` positions differ between backends too).
+
+    ``rasterize_bev_gaussians_backward`` takes them as its optional last arguments
+    ``tile_offsets`` / ``flatten_ids``; without them it bins again from the inputs (the same
+    lists, so the same gradients).
     """
     _check_arguments(means, covs, features, opacities, batch_ids, batch_size, height, width,
                      blend)
@@ -56,7 +77,7 @@ def rasterize_bev_gaussians_with_state(
         from .onnx import export_forward
         return export_forward(means, covs, features, opacities, batch_ids, batch_size, height,
                               width, blend)
-    # The op's fourth output (the backend's state for the backward) is held by autograd.
+    # The op's tile_offsets / flatten_ids (the tile lists, for the backward) stay with autograd.
     return torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
         means, covs, features, opacities, batch_ids, batch_size, height, width, blend)[:3]
 

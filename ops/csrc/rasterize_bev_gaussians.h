@@ -16,31 +16,61 @@ namespace gaussian_lss {
 // The schemas of the two ops, without their namespace: declared under gaussian_lss by
 // rasterize_bev_gaussians.cpp (the test suite's CUDA emulation declares them under a namespace
 // of its own).
+//
+// The forward returns, besides the BEV image `out` (B, C, H, W), what the backward needs to
+// walk each pixel's compositing order in reverse, all of it plain tensors that every backend
+// produces with the same meaning:
+//   final_T      (B, H, W) float: transmittance left after the last composited Gaussian
+//                ("alpha" blend; all ones for "sum");
+//   n_contrib    (B, H, W) int32: 1 + the position, in the list of the pixel's tile, of the
+//                last Gaussian composited at the pixel (0 when none was);
+//   tile_offsets (B, TY, TX) int32, TY = ceil(H / kBinTile), TX = ceil(W / kBinTile): where
+//                each tile's list starts in flatten_ids. Tiles are numbered row-major over
+//                (sample, tile row, tile column); tile t's list is flatten_ids[tile_offsets
+//                .flatten()[t] : tile_offsets.flatten()[t + 1]] (E for the last tile), so the
+//                offsets start at 0 and never decrease (a tile without Gaussians has an
+//                empty list);
+//   flatten_ids  (E,) int32: the tiles' lists one after the other, each the indices (into
+//                the N input Gaussians) of the Gaussians that may reach a pixel of the tile,
+//                in the traversal order (sample's Gaussians by descending opacity, ties lower
+//                index first, for "alpha"; by index for "sum"). E depends on the data.
+// (as gsplat's isect_offsets / flatten_ids). Which Gaussians a list holds is the backend's
+// binning: the CPU kernel drops those whose 1/255 cut misses the tile, the CUDA kernels keep
+// every tile of the footprint's bounding rectangle; so E, the lists and the positions in
+// n_contrib differ between backends, but each backend's backward walks whatever lists it is
+// given. The backward's tile_offsets / flatten_ids are optional (both or neither): without
+// them the backend bins again from the inputs, the same lists as its forward, so the same
+// gradients; with them, they must be a forward's on the same inputs (the kernels check
+// only what memory safety needs: shapes, dtypes, offsets monotone in [0, E], ids in [0, N)).
 constexpr const char* kForwardSchema =
     "rasterize_bev_gaussians_forward(Tensor means, Tensor covs, Tensor features, "
     "Tensor opacities, Tensor batch_ids, int batch_size, int height, int width, "
-    "str blend) -> (Tensor out, Tensor final_T, Tensor n_contrib, Tensor state)";
+    "str blend) -> (Tensor out, Tensor final_T, Tensor n_contrib, Tensor tile_offsets, "
+    "Tensor flatten_ids)";
 constexpr const char* kBackwardSchema =
     "rasterize_bev_gaussians_backward(Tensor grad_out, Tensor means, Tensor covs, "
     "Tensor features, Tensor opacities, Tensor batch_ids, Tensor final_T, "
     "Tensor n_contrib, int batch_size, int height, int width, str blend, "
-    "Tensor? state=None) "
+    "Tensor? tile_offsets=None, Tensor? flatten_ids=None) "
     "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)";
 
+// (out, final_T, n_contrib, tile_offsets, flatten_ids): see kForwardSchema.
+using ForwardResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+// (grad_means, grad_covs, grad_features, grad_opacities).
+using BackwardResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+
 // Calls gaussian_lss::rasterize_bev_gaussians_forward through the dispatcher.
-// Returns (out (B, C, H, W), final_T (B, H, W), n_contrib (B, H, W) int32,
-// state (kStateSize,) int64).
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_bev_gaussians_forward(
+ForwardResult rasterize_bev_gaussians_forward(
     const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
     const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend);
 
 // Calls gaussian_lss::rasterize_bev_gaussians_backward through the dispatcher.
-// Returns (grad_means, grad_covs, grad_features, grad_opacities).
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> rasterize_bev_gaussians_backward(
+BackwardResult rasterize_bev_gaussians_backward(
     const at::Tensor& grad_out, const at::Tensor& means, const at::Tensor& covs,
     const at::Tensor& features, const at::Tensor& opacities, const at::Tensor& batch_ids,
     const at::Tensor& final_T, const at::Tensor& n_contrib, int64_t batch_size, int64_t height,
-    int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& state);
+    int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets,
+    const c10::optional<at::Tensor>& flatten_ids);
 
 }  // namespace gaussian_lss

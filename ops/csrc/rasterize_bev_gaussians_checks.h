@@ -154,6 +154,43 @@ inline void check_backward_state(const char* op, const at::Tensor& grad_out,
                       " must be on the device of the inputs (", device, "), got ", t->device());
 }
 
+// The backward's optional binning (tile_offsets, flatten_ids; rasterize_bev_gaussians.h):
+// both or neither, int32, tile_offsets of shape (B, ceil(H / kBinTile), ceil(W / kBinTile)),
+// flatten_ids 1-D, on the device of the inputs. Returns whether they were given. Their values
+// (offsets monotone in [0, E], ids in [0, N)) are the backend's to check where it reads them.
+inline bool check_binning(const char* op, const c10::optional<at::Tensor>& tile_offsets,
+                          const c10::optional<at::Tensor>& flatten_ids,
+                          const at::Tensor& features, int64_t B, int64_t H, int64_t W) {
+  using checks_detail::dtype_name;
+  using checks_detail::shape_str;
+  const bool has_offsets = tile_offsets.has_value() && tile_offsets->defined();
+  const bool has_ids = flatten_ids.has_value() && flatten_ids->defined();
+  TORCH_CHECK_VALUE(has_offsets == has_ids, op,
+                    ": tile_offsets and flatten_ids must be given together (a forward's "
+                    "binning) or not at all, got only ",
+                    has_offsets ? "tile_offsets" : "flatten_ids");
+  if (!has_offsets) return false;
+  const at::Tensor& off = *tile_offsets;
+  const at::Tensor& ids = *flatten_ids;
+  const int64_t ty = (H + kBinTile - 1) / kBinTile, tx = (W + kBinTile - 1) / kBinTile;
+  TORCH_CHECK_VALUE(off.dim() == 3 && off.sym_size(0) == B && off.sym_size(1) == ty &&
+                        off.sym_size(2) == tx,
+                    op, ": tile_offsets must have shape (B, ceil(H / ", kBinTile, "), ceil(W / ",
+                    kBinTile, ")) = (", B, ", ", ty, ", ", tx, "), got ", shape_str(off));
+  TORCH_CHECK_VALUE(ids.dim() == 1, op, ": flatten_ids must be 1-D, got shape ",
+                    shape_str(ids));
+  TORCH_CHECK_TYPE(off.scalar_type() == at::kInt && ids.scalar_type() == at::kInt, op,
+                   ": tile_offsets and flatten_ids must be int32, got ",
+                   dtype_name(off.scalar_type()), " and ", dtype_name(ids.scalar_type()));
+  const std::pair<const char*, const at::Tensor*> named[] = {{"tile_offsets", &off},
+                                                             {"flatten_ids", &ids}};
+  for (const auto& [name, t] : named)
+    TORCH_CHECK_VALUE(t->device() == features.device(), op, ": ", name,
+                      " must be on the device of the inputs (", features.device(), "), got ",
+                      t->device());
+  return true;
+}
+
 // The error for a batch id outside [0, B), raised by the kernels (which read the ids anyway)
 // instead of a value check in Python that would wait for the device.
 [[noreturn]] inline void throw_bad_batch_id(const char* op, int64_t B, int64_t index,

@@ -12,8 +12,9 @@ constexpr double kMinAlpha = 1.0 / 255.0;    // a_i below this contributes nothi
 constexpr double kMinTransmittance = 1e-4;   // alpha blend stops before T would drop below
 constexpr double kFootprintSigmas = 3.0;     // radius = ceil(3 sqrt(lambda_max))
 
-// Elements of the forward's `state` output (int64, the same static shape on every backend).
-constexpr int64_t kStateSize = 8;
+// Edge in pixels of the square tiles every backend bins the Gaussians into: the forward's
+// `tile_offsets` output has one element per tile, (B, ceil(H / kBinTile), ceil(W / kBinTile)).
+constexpr int kBinTile = 16;
 
 // The per-Gaussian value checks of the input contract (docs/ops.md, "Input contract"), in the
 // order they are made: the first failing one of the lowest failing Gaussian is reported.

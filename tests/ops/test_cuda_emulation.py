@@ -57,11 +57,27 @@ def forward_both(ops, inputs, batch, height, width, blend):
 
 
 def backward_both(ops, inputs, emu, cpu, cot, batch, height, width, blend):
+    # Each backward walks its own forward's tile lists (tile_offsets, flatten_ids); the
+    # emulated one also bins again without them, which must give the same bits.
     ge = ops.rasterize_bev_gaussians_backward(cot, *inputs, emu[1], emu[2], batch, height, width,
-                                              blend, None)
+                                              blend, emu[3], emu[4])
+    rebinned = ops.rasterize_bev_gaussians_backward(cot, *inputs, emu[1], emu[2], batch, height,
+                                                    width, blend)
+    for g, r in zip(ge, rebinned):
+        assert torch.equal(g, r)
     gc = CPU.rasterize_bev_gaussians_backward(cot, *inputs, cpu[1], cpu[2], batch, height, width,
-                                              blend, cpu[3])
+                                              blend, cpu[3], cpu[4])
     return ge, gc
+
+
+def assert_lists_valid(fwd, n, batch, height, width):
+    """tile_offsets / flatten_ids as documented (ops/csrc/rasterize_bev_gaussians.h)."""
+    off, ids = fwd[3], fwd[4]
+    tiles = (batch, (height + 15) // 16, (width + 15) // 16)
+    assert off.shape == tiles and off.dtype == torch.int32 and ids.dtype == torch.int32
+    flat = off.flatten().long()
+    assert flat[0] == 0 and (flat[1:] >= flat[:-1]).all() and flat[-1] <= ids.numel()
+    assert ids.dim() == 1 and ((ids >= 0) & (ids < n)).all()
 
 
 def assert_forward_identical(emu, cpu):
@@ -84,6 +100,8 @@ def assert_grads_close(got, expected, rtol, what=''):
 def check_against_cpu(ops, inputs, batch, height, width, blend, seed=1):
     emu, cpu = forward_both(ops, inputs, batch, height, width, blend)
     assert_forward_identical(emu, cpu)
+    for fwd in (emu, cpu):
+        assert_lists_valid(fwd, inputs[0].shape[0], batch, height, width)
     cot = torch.randn(emu[0].shape, generator=torch.Generator().manual_seed(seed),
                       dtype=torch.float64).to(emu[0].dtype)
     ge, gc = backward_both(ops, inputs, emu, cpu, cot, batch, height, width, blend)
@@ -151,12 +169,13 @@ def test_emulated_cuda_empty_samples_and_no_gaussians(emulated):
     assert not emu[2][1].any()
     for blend in ('alpha', 'sum'):
         empty = random_gaussians(0, 3, 8, 8, dtype=torch.float32, seed=0)
-        out, final_t, n_contrib, _ = emulated.rasterize_bev_gaussians_forward(*empty, 2, 8, 8,
-                                                                              blend)
+        out, final_t, n_contrib, off, ids = emulated.rasterize_bev_gaussians_forward(
+            *empty, 2, 8, 8, blend)
         assert out.shape == (2, 3, 8, 8) and not out.any() and not n_contrib.any()
         assert torch.equal(final_t, torch.ones(2, 8, 8))
+        assert off.shape == (2, 1, 1) and not off.any() and ids.shape == (0,)
         grads = emulated.rasterize_bev_gaussians_backward(torch.ones_like(out), *empty, final_t,
-                                                          n_contrib, 2, 8, 8, blend, None)
+                                                          n_contrib, 2, 8, 8, blend, off, ids)
         assert [tuple(g.shape) for g in grads] == [(0, 2), (0, 3), (0, 3), (0,)]
 
 
@@ -379,7 +398,8 @@ def test_emulated_cuda_value_contract_errors_match_the_cpu_kernel(emulated):
         emulated.rasterize_bev_gaussians_forward(*inputs, 2, 8, 8, 'sum')
     # The backward rebuilds its binning from the inputs, so it checks them too.
     good = [t.clone() for t in base]
-    out, final_t, n_contrib, _ = emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8, 'alpha')
+    out, final_t, n_contrib, _, _ = emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8,
+                                                                             'alpha')
     good[3][0] = 1.0 + 1e-6
     with pytest.raises(ValueError, match=r'backward \(CUDA emulation\): opacities must lie in'):
         emulated.rasterize_bev_gaussians_backward(torch.ones_like(out), *good, final_t,

@@ -17,7 +17,7 @@ namespace gaussian_lss {
 namespace {
 
 template <c10::DispatchKey kKey, c10::DeviceType kDevice>
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_autocast(
+ForwardResult forward_autocast(
     const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
     const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {

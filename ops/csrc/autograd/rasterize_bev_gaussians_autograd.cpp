@@ -1,8 +1,9 @@
 // Autograd of gaussian_lss::rasterize_bev_gaussians_forward, written once for every backend:
-// the forward saves the inputs it needs plus final_T, n_contrib and state (non-differentiable
-// outputs; state is how the backend hands its backward the rest of what the forward built,
-// e.g. the CPU kernel's binning), and the backward calls the backward op through the
-// dispatcher, so each device's backward kernel runs. Double backward is rejected with an explicit error.
+// the forward saves the inputs it needs plus its non-differentiable outputs final_T,
+// n_contrib, tile_offsets and flatten_ids (plain tensors: the per-pixel state and the tile
+// lists, rasterize_bev_gaussians.h), and the backward calls the backward op with them through
+// the dispatcher, so each device's backward kernel walks the lists its forward composited.
+// Double backward is rejected with an explicit error.
 #include <torch/autograd.h>
 #include <torch/library.h>
 
@@ -26,11 +27,13 @@ class RasterizeBackwardFunction
                                const Variable& batch_ids, const Variable& final_T,
                                const Variable& n_contrib, int64_t batch_size, int64_t height,
                                int64_t width, const std::string& blend,
-                               const c10::optional<at::Tensor>& state) {
+                               const c10::optional<at::Tensor>& tile_offsets,
+                               const c10::optional<at::Tensor>& flatten_ids) {
     at::AutoDispatchBelowADInplaceOrView guard;
     auto grads = rasterize_bev_gaussians_backward(grad_out, means, covs, features, opacities,
                                                   batch_ids, final_T, n_contrib, batch_size,
-                                                  height, width, blend, state);
+                                                  height, width, blend, tile_offsets,
+                                                  flatten_ids);
     return {std::get<0>(grads), std::get<1>(grads), std::get<2>(grads), std::get<3>(grads)};
   }
 
@@ -56,11 +59,12 @@ class RasterizeFunction : public torch::autograd::Function<RasterizeFunction> {
                                                batch_size, height, width, blend);
     const auto& final_T = std::get<1>(res);
     const auto& n_contrib = std::get<2>(res);
-    const auto& state = std::get<3>(res);
-    ctx->save_for_backward(
-        {means, covs, features, opacities, batch_ids, final_T, n_contrib, state});
-    ctx->mark_non_differentiable({final_T, n_contrib, state});
-    return {std::get<0>(res), final_T, n_contrib, state};
+    const auto& tile_offsets = std::get<3>(res);
+    const auto& flatten_ids = std::get<4>(res);
+    ctx->save_for_backward({means, covs, features, opacities, batch_ids, final_T, n_contrib,
+                            tile_offsets, flatten_ids});
+    ctx->mark_non_differentiable({final_T, n_contrib, tile_offsets, flatten_ids});
+    return {std::get<0>(res), final_T, n_contrib, tile_offsets, flatten_ids};
   }
 
   static variable_list backward(AutogradContext* ctx, const variable_list& grad_outputs) {
@@ -72,29 +76,31 @@ class RasterizeFunction : public torch::autograd::Function<RasterizeFunction> {
         grad_out, saved[0], saved[1], saved[2], saved[3], saved[4], saved[5], saved[6],
         ctx->saved_data["batch_size"].toInt(), ctx->saved_data["height"].toInt(),
         ctx->saved_data["width"].toInt(), ctx->saved_data["blend"].toStringRef(),
-        c10::optional<at::Tensor>(saved[7]));
+        c10::optional<at::Tensor>(saved[7]), c10::optional<at::Tensor>(saved[8]));
     for (int i = 0; i < 4; ++i) result[i] = grads[i];
     return result;
   }
 };
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_autograd(
+ForwardResult forward_autograd(
     const at::Tensor& means, const at::Tensor& covs, const at::Tensor& features,
     const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t batch_size,
     int64_t height, int64_t width, c10::string_view blend) {
   auto res = RasterizeFunction::apply(means, covs, features, opacities, batch_ids, batch_size,
                                       height, width, std::string(blend));
-  return {res[0], res[1], res[2], res[3]};
+  return {res[0], res[1], res[2], res[3], res[4]};
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_autograd(
+BackwardResult backward_autograd(
     const at::Tensor& grad_out, const at::Tensor& means, const at::Tensor& covs,
     const at::Tensor& features, const at::Tensor& opacities, const at::Tensor& batch_ids,
     const at::Tensor& final_T, const at::Tensor& n_contrib, int64_t batch_size, int64_t height,
-    int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& state) {
+    int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets,
+    const c10::optional<at::Tensor>& flatten_ids) {
   auto res = RasterizeBackwardFunction::apply(grad_out, means, covs, features, opacities,
                                               batch_ids, final_T, n_contrib, batch_size, height,
-                                              width, std::string(blend), state);
+                                              width, std::string(blend), tile_offsets,
+                                              flatten_ids);
   return {res[0], res[1], res[2], res[3]};
 }
 

@@ -6,14 +6,17 @@
 // (T_i = T_{i+1} / (1 - a_i)) keeping the scalar s = S_i . grad_out per pixel, so each
 // contribution costs one C-long dot product and one C-long axpy. Gradients go to a private
 // slot per (tile, Gaussian) entry and are reduced per Gaussian in entry order: no atomics, no
-// races, and the same bits whatever the thread count. The binning is the forward's, handed
-// over in the op's `state` argument (rasterize_bev_gaussians_state.h).
+// races, and the same bits whatever the thread count. The tile lists are the forward's
+// (its tile_offsets / flatten_ids outputs, handed back as arguments), or binned afresh when
+// they are not given (the same lists: the binning is a pure function of the inputs); the
+// per-Gaussian preprocessing and row spans are always recomputed from the inputs.
 //
 // The band function is compiled for AVX-512, AVX2 and baseline x86-64 and chosen at run time.
 #include <ATen/ATen.h>
 #include <torch/library.h>
 
 #include <memory>
+#include <string>
 #include <type_traits>
 #include <vector>
 
@@ -21,7 +24,6 @@
 #include "rasterize_bev_gaussians_binning.h"
 #include "rasterize_bev_gaussians_prepare.h"
 #include "rasterize_bev_gaussians_simd.h"
-#include "rasterize_bev_gaussians_state.h"
 
 namespace gaussian_lss {
 namespace cpu {
@@ -105,8 +107,9 @@ struct BwdCtx {
   int64_t gs0, gs1, gs2, gs3;  // grad_out strides
   const scalar_t* final_T;
   const int32_t* n_contrib;
+  const uint8_t* keep;  // (N,): splats[i] is valid
   scalar_t* grad_f;   // (N, C) grad_features: written by each Gaussian's first entry
-  scalar_t* part_f;   // (E, C) feature-gradient slots of the other entries
+  scalar_t* part_f;   // (E, C) feature-gradient slots of the other entries (by list position)
   double* part_s;     // (E, kScalarGrads)
   uint8_t* touched;   // (E,)
 };
@@ -147,14 +150,15 @@ GLSS_INLINE int32_t backward_tile_setup(const BwdCtx<scalar_t>& ctx, int64_t til
     }
   }
   kmax = std::min<int32_t>(kmax, static_cast<int32_t>(le - lb));
-  for (int64_t k = lb + kmax; k < le; ++k) ctx.touched[bn.tile_entries[k]] = 0;
+  for (int64_t k = lb + kmax; k < le; ++k) ctx.touched[k] = 0;
   return kmax;
 }
 
 // Reverse walk of the first kmax entries of the tile's list over its pixel-major grad_out G.
-// The first entry of a Gaussian (entries of one Gaussian are consecutive) accumulates its
-// feature gradient straight into grad_features[gi] (no other entry writes that row before
-// the reduction); later entries use their private slot in part_f.
+// Entry k (a position in the lists) has its private slots part_f[k], part_s[k]; a
+// Gaussian's first entry (its lowest position, i.e. its lowest tile) accumulates its feature
+// gradient straight into grad_features[gi] instead (no other entry writes that row before
+// the reduction).
 template <typename scalar_t, bool kAlpha, int kIsa>
 GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, int32_t kmax,
                                     const scalar_t* __restrict G, scalar_t* __restrict T,
@@ -168,15 +172,18 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
   const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
   const scalar_t half = static_cast<scalar_t>(0.5);
   for (int64_t k = lb + kmax - 1; k >= lb; --k) {
-    if (k - 2 >= lb)
-      prefetch_entry(ctx.splats, ctx.feats, C, bn.entry_gauss[bn.tile_entries[k - 2]]);
-    const int32_t e = bn.tile_entries[k];
-    const int32_t gi = bn.entry_gauss[e];
+    if (k - 2 >= lb) prefetch_entry(ctx.splats, ctx.feats, C, bn.ids[k - 2]);
+    const int64_t e = k;
+    const int32_t gi = bn.ids[k];
+    if (!ctx.keep[gi]) {  // reaches no pixel (only in lists not made by this backend)
+      ctx.touched[e] = 0;
+      continue;
+    }
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
-    const bool first = e == 0 || bn.entry_gauss[e - 1] != gi;
+    const bool first = bn.first_slot[gi] == e;
     scalar_t* __restrict pf = first ? ctx.grad_f + static_cast<int64_t>(gi) * C
-                                    : ctx.part_f + static_cast<int64_t>(e) * C;
+                                    : ctx.part_f + e * C;
     const int32_t pos = static_cast<int32_t>(k - lb);
     bool any = false;
     double gmx = 0, gmy = 0, gA = 0, gB = 0, gC = 0, go = 0;
@@ -232,7 +239,7 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
     }
     ctx.touched[e] = any ? 1 : 0;
     if (any) {
-      double* ps = ctx.part_s + static_cast<int64_t>(e) * kScalarGrads;
+      double* ps = ctx.part_s + e * kScalarGrads;
       ps[0] = gmx;
       ps[1] = gmy;
       ps[2] = gA;
@@ -333,48 +340,103 @@ auto backward_band_fn() -> void (*)(const BwdCtx<scalar_t>&, int64_t, BwdScratch
 
 constexpr const char* kBackwardOp = "rasterize_bev_gaussians_backward (CPU)";
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
-    const at::Tensor& grad_out, const at::Tensor& means_in, const at::Tensor& covs_in,
-    const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
-    const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
-    int64_t height, int64_t width, c10::string_view blend,
-    const c10::optional<at::Tensor>& state) {
+// The handed-on lists as a Binning (bn's grid set): tile_begin from tile_offsets and E, ids
+// pointing into flatten_ids. Checked for what memory safety needs: offsets non-decreasing in
+// [0, E], ids in [0, N).
+void use_lists(const at::Tensor& tile_offsets, const at::Tensor& flatten_ids, int64_t N,
+               Binning& bn) {
+  const int64_t E = flatten_ids.numel();
+  const int32_t* off = tile_offsets.data_ptr<int32_t>();
+  const int32_t* ids = flatten_ids.data_ptr<int32_t>();
+  bn.tile_begin.resize(bn.num_tiles + 1);
+  int64_t prev = 0;
+  for (int64_t t = 0; t < bn.num_tiles; ++t) {
+    TORCH_CHECK_VALUE(off[t] >= prev && off[t] <= E, kBackwardOp,
+                      ": tile_offsets must be non-decreasing in [0, E = ", E,
+                      "] (a forward's binning), got tile_offsets.flatten()[", t, "] = ", off[t],
+                      t ? " after " : "", t ? std::to_string(prev) : std::string());
+    bn.tile_begin[t] = prev = off[t];
+  }
+  bn.tile_begin[bn.num_tiles] = E;
+  for (int64_t k = 0; k < E; ++k)
+    TORCH_CHECK_VALUE(ids[k] >= 0 && ids[k] < N, kBackwardOp,
+                      ": flatten_ids must lie in [0, N = ", N, "), got flatten_ids[", k,
+                      "] = ", ids[k]);
+  bn.flatten_ids = flatten_ids;
+  bn.ids = ids;
+}
+
+// bn.slot_begin / slots / first_slot: every Gaussian's list positions in increasing order.
+void invert_lists(int64_t N, Binning& bn) {
+  const int64_t E = bn.tile_begin[bn.num_tiles];
+  const int32_t* ids = bn.ids;
+  bn.slot_begin.assign(N + 1, 0);
+  for (int64_t k = 0; k < E; ++k) ++bn.slot_begin[ids[k] + 1];
+  for (int64_t i = 0; i < N; ++i) bn.slot_begin[i + 1] += bn.slot_begin[i];
+  bn.slots.resize(E);
+  bn.first_slot.assign(N, -1);
+  std::vector<int64_t> fill(bn.slot_begin.begin(), bn.slot_begin.end() - 1);
+  for (int64_t k = 0; k < E; ++k) {
+    const int32_t g = ids[k];
+    if (fill[g] == bn.slot_begin[g]) bn.first_slot[g] = static_cast<int32_t>(k);
+    bn.slots[fill[g]++] = static_cast<int32_t>(k);
+  }
+}
+
+BackwardResult backward_cpu(const at::Tensor& grad_out, const at::Tensor& means_in,
+                            const at::Tensor& covs_in, const at::Tensor& features_in,
+                            const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
+                            const at::Tensor& final_T_in, const at::Tensor& n_contrib_in,
+                            int64_t batch_size, int64_t height, int64_t width,
+                            c10::string_view blend,
+                            const c10::optional<at::Tensor>& tile_offsets_in,
+                            const c10::optional<at::Tensor>& flatten_ids_in) {
   GLSS_PROF_T(t_all);
   const bool alpha = parse_blend(blend, kBackwardOp);
   check_inputs(kBackwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
   check_backward_state(kBackwardOp, grad_out, final_T_in, n_contrib_in, features_in, batch_size,
                        height, width);
+  const bool given = check_binning(kBackwardOp, tile_offsets_in, flatten_ids_in, features_in,
+                                   batch_size, height, width);
   const int64_t N = features_in.size(0), C = features_in.size(1);
   const auto means = means_in.contiguous(), covs = covs_in.contiguous();
   const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
   const auto batch_ids = batch_ids_in.contiguous();
   const auto final_T = final_T_in.contiguous();
   const auto n_contrib = n_contrib_in.contiguous();
+  const auto tile_offsets = given ? tile_offsets_in->contiguous() : at::Tensor();
+  const auto flatten_ids = given ? flatten_ids_in->contiguous() : at::Tensor();
   const auto fopts = features.options();
   auto grad_means = at::empty({N, 2}, fopts);
   auto grad_covs = at::empty({N, 3}, fopts);
   auto grad_features = at::empty({N, C}, fopts);
   auto grad_opac = at::empty({N}, fopts);
-  if (N == 0) return {grad_means, grad_covs, grad_features, grad_opac};
+  if (N == 0) {
+    TORCH_CHECK_VALUE(!given || flatten_ids.numel() == 0, kBackwardOp,
+                      ": flatten_ids must be empty for N = 0, got ", flatten_ids.numel(),
+                      " ids");
+    return {grad_means, grad_covs, grad_features, grad_opac};
+  }
   check_gaussian_values(kBackwardOp, means, covs, opacities, batch_ids, batch_size);
 
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_backward_cpu", [&] {
-    GLSS_PROF_T(t_find);
-    // The forward's binning, handed over in `state`; prepared afresh without one.
-    auto prep = std::static_pointer_cast<const Prepared<scalar_t>>(
-        state_preparation(state, kBackwardOp, features.scalar_type(), N, batch_size, height,
-                          width, alpha));
-    GLSS_PROF_ADD(kCheck, t_find);
-    if (!prep) {
-      auto fresh = std::make_shared<Prepared<scalar_t>>();
+    Workspace<scalar_t> prep;
+    Binning& bn = prep->bn;
+    if (given) {  // the forward's lists; the splats and row spans from the inputs
+      prepare_splats<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width,
+                               *prep);
+      use_lists(tile_offsets, flatten_ids, N, bn);
+    } else {  // bins afresh: the forward's lists again
       prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
-                        fresh->splats, fresh->bn);
-      prep = fresh;
+                        *prep);
     }
+    GLSS_PROF_T(t_inv);
+    invert_lists(N, bn);
+    GLSS_PROF_ADD(kInvert, t_inv);
     const std::vector<Splat<scalar_t>>& splats = prep->splats;
-    const Binning& bn = prep->bn;
-    const int64_t E = static_cast<int64_t>(bn.entry_gauss.size());
+    const std::vector<uint8_t>& keep = prep->keep;
+    const int64_t E = bn.tile_begin[bn.num_tiles];
     // Left uninitialised: only touched entries are written and read (no E x C memset, and
     // pages of never-touched entries are never faulted in).
     std::unique_ptr<scalar_t[]> part_f(new scalar_t[std::max<int64_t>(E * C, 1)]);
@@ -393,6 +455,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
                          grad_out.stride(3),
                          final_T.data_ptr<scalar_t>(),
                          n_contrib.data_ptr<int32_t>(),
+                         keep.data(),
                          grad_features.data_ptr<scalar_t>(),
                          part_f.get(),
                          part_s.get(),
@@ -409,34 +472,32 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward_cpu(
 
     GLSS_PROF_ADD(kTileLoop, t_bt);
     GLSS_PROF_T(t_red);
-    // Fixed-order reduction of the per-entry partials, one Gaussian per iteration.
-    std::vector<int64_t> pos_of(N, -1);
-    for (int64_t k = 0; k < static_cast<int64_t>(bn.order.size()); ++k) pos_of[bn.order[k]] = k;
+    // Fixed-order reduction of the per-entry partials, one Gaussian per iteration, its
+    // entries in increasing tile order.
     const scalar_t* cv = covs.data_ptr<scalar_t>();
     scalar_t* gm = grad_means.data_ptr<scalar_t>();
     scalar_t* gc = grad_covs.data_ptr<scalar_t>();
     scalar_t* gf = grad_features.data_ptr<scalar_t>();
     scalar_t* go = grad_opac.data_ptr<scalar_t>();
+    const int64_t* sb = bn.slot_begin.data();
+    const int32_t* slots = bn.slots.data();
     at::parallel_for(0, N, 64, [&](int64_t i0, int64_t i1) {
       for (int64_t i = i0; i < i1; ++i) {
         scalar_t* gfi = gf + i * C;
         double acc[kScalarGrads] = {0, 0, 0, 0, 0, 0};
-        const int64_t k = pos_of[i];
+        const int64_t j0 = sb[i], j1 = keep[i] ? sb[i + 1] : j0;  // its entries
         // The first entry's feature gradient is already in gfi when it was touched.
-        const int64_t e0 = k >= 0 ? bn.entry_begin[k] : 0;
-        if (k < 0 || e0 == bn.entry_begin[k + 1] || !touched[e0])
-          std::fill(gfi, gfi + C, scalar_t(0));
-        if (k >= 0) {
-          for (int64_t e = e0; e < bn.entry_begin[k + 1]; ++e) {
-            if (!touched[e]) continue;
-            if (e != e0) axpy(gfi, part_f.get() + e * C, scalar_t(1), C);
-            for (int j = 0; j < kScalarGrads; ++j) acc[j] += part_s[e * kScalarGrads + j];
-          }
+        if (j0 == j1 || !touched[slots[j0]]) std::fill(gfi, gfi + C, scalar_t(0));
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t e = slots[j];
+          if (!touched[e]) continue;
+          if (j != j0) axpy(gfi, part_f.get() + e * C, scalar_t(1), C);
+          for (int q = 0; q < kScalarGrads; ++q) acc[q] += part_s[e * kScalarGrads + q];
         }
         gm[2 * i] = static_cast<scalar_t>(acc[0]);
         gm[2 * i + 1] = static_cast<scalar_t>(acc[1]);
         go[i] = static_cast<scalar_t>(acc[5]);
-        if (k < 0) {
+        if (j0 == j1) {  // in no list (or reaches no pixel)
           gc[3 * i] = gc[3 * i + 1] = gc[3 * i + 2] = scalar_t(0);
           continue;
         }

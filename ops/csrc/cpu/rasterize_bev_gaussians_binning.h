@@ -4,8 +4,9 @@
 // Traversal order of this backend: pixels are grouped in kTile x kTile tiles per sample; a
 // tile's list holds the Gaussians whose (filtered) footprint touches it, in the sample's
 // traversal order (descending opacity, ties by lower index for "alpha"; index order for
-// "sum"). n_contrib[b, y, x] = 1 + (position in its tile's list of the last Gaussian that
-// was composited at that pixel), 0 when none was.
+// "sum"). The lists are the op's tile_offsets / flatten_ids outputs
+// (../rasterize_bev_gaussians.h); n_contrib[b, y, x] = 1 + (position in its tile's list of
+// the last Gaussian that was composited at that pixel), 0 when none was.
 //
 // Everything here is deterministic and independent of the number of threads: the binning
 // writes to precomputed offsets, and the backward reduces per-(tile, Gaussian) partial
@@ -13,6 +14,7 @@
 #pragma once
 
 #include <ATen/Parallel.h>
+#include <ATen/ATen.h>
 #include <ATen/core/Tensor.h>
 
 #include <algorithm>
@@ -38,7 +40,7 @@
 namespace gaussian_lss {
 namespace cpu {
 
-constexpr int kTile = 16;  // tile edge in pixels (a 16x16x128 float accumulator is 128 KiB)
+constexpr int kTile = kBinTile;  // tile edge in pixels (a 16x16x128 float accumulator is 128 KiB)
 
 // One preprocessed Gaussian, in the kernel dtype except for the filter terms (double).
 template <typename scalar_t>
@@ -172,15 +174,25 @@ GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, con
   return true;
 }
 
-// Tile binning of the preprocessed Gaussians.
+// Tile binning of the preprocessed Gaussians. Entries are (Gaussian, tile) pairs; the
+// tile-major lists (flatten_ids) are what the forward returns and the backward walks.
 struct Binning {
   int64_t tiles_x = 0, tiles_y = 0, num_tiles = 0;
+  // Work buffers of bin_gaussians (entry = (Gaussian, tile) pair in traversal order).
   std::vector<int64_t> order;        // kept Gaussian indices in traversal order
   std::vector<int64_t> entry_begin;  // per order position: first entry (size order + 1)
   std::vector<int32_t> entry_tile;   // per entry: tile id b * tiles_y * tiles_x + ty * tiles_x + tx
   std::vector<int32_t> entry_gauss;  // per entry: Gaussian index
-  std::vector<int64_t> tile_begin;   // per tile: offset into tile_entries (size num_tiles + 1)
-  std::vector<int32_t> tile_entries; // per tile, its entries (entry ids) in traversal order
+  // The lists: tile t's Gaussians are ids[tile_begin[t] .. tile_begin[t + 1]) in traversal
+  // order (tile_begin has num_tiles + 1 elements; ids points into flatten_ids, an int32
+  // tensor of E elements made by bin_gaussians, or into the tensor a backward was given).
+  std::vector<int64_t> tile_begin;
+  at::Tensor flatten_ids;
+  const int32_t* ids = nullptr;
+  // The backward's inverse of the lists: Gaussian i's positions k in ids (its entries, in
+  // increasing tile order) are slots[slot_begin[i] .. slot_begin[i + 1]).
+  std::vector<int64_t> slot_begin;
+  std::vector<int32_t> slots, first_slot;  // first_slot[i]: its lowest position, or -1
   // Per kept Gaussian and row of its box, the columns [lo, hi] that can pass the 1/255 cut
   // (span_rows_scalar; lo > hi: none), two int32 per row from Splat::span_off. Computed once per
   // call, so neither the binning nor the tile loops of forward and backward evaluate the
@@ -349,14 +361,19 @@ inline void radix_sort_by_key(std::vector<uint64_t>& key, std::vector<int64_t>& 
   }
 }
 
+// The tile grid of (B, H, W).
+inline void set_grid(Binning& bn, int64_t B, int64_t H, int64_t W) {
+  bn.tiles_x = (W + kTile - 1) / kTile;
+  bn.tiles_y = (H + kTile - 1) / kTile;
+  bn.num_tiles = B * bn.tiles_x * bn.tiles_y;
+}
+
 template <typename scalar_t>
 void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector<uint8_t>& keep,
                    int64_t B, int64_t H, int64_t W, bool sort_by_opacity, Binning& bn) {
   const int64_t N = static_cast<int64_t>(splats.size());
-  bn.tiles_x = (W + kTile - 1) / kTile;
-  bn.tiles_y = (H + kTile - 1) / kTile;
+  set_grid(bn, B, H, W);
   const int64_t per_image = bn.tiles_x * bn.tiles_y;
-  bn.num_tiles = B * per_image;
 
   GLSS_PROF_T(t_sort);
   bn.order.clear();
@@ -407,11 +424,12 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   bn.tile_begin.assign(bn.num_tiles + 1, 0);
   for (int64_t e = 0; e < E; ++e) ++bn.tile_begin[bn.entry_tile[e] + 1];
   for (int64_t t = 0; t < bn.num_tiles; ++t) bn.tile_begin[t + 1] += bn.tile_begin[t];
-  bn.tile_entries.resize(E);
+  bn.flatten_ids = at::empty({E}, at::TensorOptions().dtype(at::kInt));
+  int32_t* ids = bn.flatten_ids.data_ptr<int32_t>();
   std::vector<int64_t> fill(bn.tile_begin.begin(), bn.tile_begin.end() - 1);
   // Entries are in traversal order, so each tile list comes out in traversal order.
-  for (int64_t e = 0; e < E; ++e)
-    bn.tile_entries[fill[bn.entry_tile[e]]++] = static_cast<int32_t>(e);
+  for (int64_t e = 0; e < E; ++e) ids[fill[bn.entry_tile[e]]++] = bn.entry_gauss[e];
+  bn.ids = ids;
 }
 
 // Runs worker(tile) for every tile on the intra-op threads, handing tiles out dynamically

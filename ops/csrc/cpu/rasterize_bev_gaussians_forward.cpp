@@ -5,8 +5,8 @@
 // one band (a row of tiles) per task: for each Gaussian of the tile's list, in traversal
 // order, and each pixel of its filtered footprint inside the tile: alpha, the 1/255 cut, the
 // T < 1e-4 stop, and acc[pixel, :] += w f (a pixel-major accumulator that stays in L2), then
-// one transposed write of the band into (B, C, H, W). The preparation it bins with is
-// returned as the op's `state` output, for the backward (rasterize_bev_gaussians_state.h).
+// one transposed write of the band into (B, C, H, W). The tile lists it walks are returned
+// as the op's tile_offsets / flatten_ids outputs, for the backward.
 //
 // The band function is compiled for AVX-512, AVX2 and baseline x86-64 and chosen at run
 // time. The build passes -ffp-contract=off so that alpha is evaluated the same way here, in
@@ -22,7 +22,6 @@
 #include "rasterize_bev_gaussians_binning.h"
 #include "rasterize_bev_gaussians_prepare.h"
 #include "rasterize_bev_gaussians_simd.h"
-#include "rasterize_bev_gaussians_state.h"
 
 namespace gaussian_lss {
 namespace cpu {
@@ -150,8 +149,8 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
   for (int64_t k = lb; k < le; ++k) {
     if (kAlpha && remaining == 0) break;
     if (k + 2 < le)
-      prefetch_entry(ctx.splats, ctx.feats, C, bn.entry_gauss[bn.tile_entries[k + 2]]);
-    const int32_t gi = bn.entry_gauss[bn.tile_entries[k]];
+      prefetch_entry(ctx.splats, ctx.feats, C, bn.ids[k + 2]);
+    const int32_t gi = bn.ids[k];
     const Splat<scalar_t>& s = ctx.splats[gi];
     const scalar_t* __restrict f = ctx.feats + static_cast<int64_t>(gi) * C;
     const int32_t pos1 = static_cast<int32_t>(k - lb + 1);
@@ -285,10 +284,18 @@ auto forward_band_fn() -> void (*)(const FwdCtx<scalar_t>&, int64_t, FwdScratch<
 
 constexpr const char* kForwardOp = "rasterize_bev_gaussians_forward (CPU)";
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_cpu(
-    const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
-    const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
-    int64_t height, int64_t width, c10::string_view blend) {
+// tile_offsets (B, tiles_y, tiles_x) int32: where each tile's list starts in flatten_ids.
+at::Tensor tile_offsets_tensor(const Binning& bn, int64_t B) {
+  auto off = at::empty({B, bn.tiles_y, bn.tiles_x}, at::TensorOptions().dtype(at::kInt));
+  int32_t* o = off.data_ptr<int32_t>();
+  for (int64_t t = 0; t < bn.num_tiles; ++t) o[t] = static_cast<int32_t>(bn.tile_begin[t]);
+  return off;
+}
+
+ForwardResult forward_cpu(const at::Tensor& means_in, const at::Tensor& covs_in,
+                          const at::Tensor& features_in, const at::Tensor& opacities_in,
+                          const at::Tensor& batch_ids_in, int64_t batch_size, int64_t height,
+                          int64_t width, c10::string_view blend) {
   GLSS_PROF_T(t_all);
   GLSS_PROF_T(t_check);
   const bool alpha = parse_blend(blend, kForwardOp);
@@ -299,12 +306,13 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_cpu(
   const auto batch_ids = batch_ids_in.contiguous();
   const int64_t N = features.size(0), C = features.size(1);
   const auto fopts = features.options();
-  const auto dtype = features.scalar_type();
   if (N == 0) {
+    const int64_t ty = (height + kTile - 1) / kTile, tx = (width + kTile - 1) / kTile;
     return {at::zeros({batch_size, C, height, width}, fopts),
             at::ones({batch_size, height, width}, fopts),
             at::zeros({batch_size, height, width}, fopts.dtype(at::kInt)),
-            make_state(nullptr, dtype, N, batch_size, height, width, alpha)};
+            at::zeros({batch_size, ty, tx}, fopts.dtype(at::kInt)),
+            at::empty({0}, fopts.dtype(at::kInt))};
   }
   check_gaussian_values(kForwardOp, means, covs, opacities, batch_ids, batch_size);
   GLSS_PROF_ADD(kCheck, t_check);
@@ -313,12 +321,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_cpu(
   auto final_T = at::empty({batch_size, height, width}, fopts);
   auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
   GLSS_PROF_ADD(kAlloc, t_alloc);
-  at::Tensor state;
+  at::Tensor tile_offsets, flatten_ids;
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
-    auto prep = std::static_pointer_cast<Prepared<scalar_t>>(take_spare_preparation(dtype));
-    if (!prep) prep = std::make_shared<Prepared<scalar_t>>();
+    Workspace<scalar_t> prep;
     prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
-                      prep->splats, prep->bn);
+                      *prep);
     const std::vector<Splat<scalar_t>>& splats = prep->splats;
     const Binning& bn = prep->bn;
     FwdCtx<scalar_t> ctx{splats.data(),
@@ -337,11 +344,12 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward_cpu(
         fn(ctx, t, *sc);
       };
     });
-    state = make_state(std::move(prep), dtype, N, batch_size, height, width, alpha);
+    tile_offsets = tile_offsets_tensor(bn, batch_size);
+    flatten_ids = bn.flatten_ids;
   });
   GLSS_PROF_ADD(kAll, t_all);
   GLSS_PROF_DUMP("fwd");
-  return {out, final_T, n_contrib, state};
+  return {out, final_T, n_contrib, tile_offsets, flatten_ids};
 }
 }  // namespace
 

@@ -4,6 +4,8 @@
 #include <ATen/ATen.h>
 
 #include <limits>
+#include <memory>
+#include <mutex>
 #include <vector>
 
 #include "../rasterize_bev_gaussians_checks.h"
@@ -143,12 +145,16 @@ GLSS_AVX512 void spans_range_avx512(std::vector<Splat<scalar_t>>& sp, std::vecto
 }  // namespace
 
 template <typename scalar_t>
-void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& opacities,
-             const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W, bool alpha,
-             std::vector<Splat<scalar_t>>& splats, Binning& bn) {
+void prepare_splats(const at::Tensor& means, const at::Tensor& covs,
+                    const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
+                    int64_t H, int64_t W, Prepared<scalar_t>& prep) {
   const int64_t N = means.size(0);
+  std::vector<Splat<scalar_t>>& splats = prep.splats;
+  std::vector<uint8_t>& keep = prep.keep;
+  Binning& bn = prep.bn;
   splats.resize(N);
-  std::vector<uint8_t> keep(N);
+  keep.resize(N);
+  set_grid(bn, B, H, W);
   const scalar_t* m = means.data_ptr<scalar_t>();
   const scalar_t* cv = covs.data_ptr<scalar_t>();
   const scalar_t* op = opacities.data_ptr<scalar_t>();
@@ -173,15 +179,69 @@ void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& 
   at::parallel_for(0, N, 512, [&](int64_t i0, int64_t i1) { pre(pr, i0, i1); });
   fill_row_spans(splats, keep, bn, spans);
   GLSS_PROF_ADD(kPre, t_pre);
-  bin_gaussians(splats, keep, B, H, W, alpha, bn);
 }
 
-template void prepare<float>(const at::Tensor&, const at::Tensor&, const at::Tensor&,
-                             const at::Tensor&, int64_t, int64_t, int64_t, bool,
-                             std::vector<Splat<float>>&, Binning&);
-template void prepare<double>(const at::Tensor&, const at::Tensor&, const at::Tensor&,
-                              const at::Tensor&, int64_t, int64_t, int64_t, bool,
-                              std::vector<Splat<double>>&, Binning&);
+template <typename scalar_t>
+void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& opacities,
+             const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W, bool alpha,
+             Prepared<scalar_t>& prep) {
+  prepare_splats(means, covs, opacities, batch_ids, B, H, W, prep);
+  bin_gaussians(prep.splats, prep.keep, B, H, W, alpha, prep.bn);
+}
+
+namespace {
+
+// Released preparations kept for reuse (at most kSpares per dtype).
+template <typename scalar_t>
+class SparePool {
+ public:
+  static constexpr size_t kSpares = 4;  // e.g. the three BEV scales of one step
+  std::unique_ptr<Prepared<scalar_t>> take() {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (spares_.empty()) return std::make_unique<Prepared<scalar_t>>();
+    auto prep = std::move(spares_.back());
+    spares_.pop_back();
+    return prep;
+  }
+  void put(std::unique_ptr<Prepared<scalar_t>> prep) {
+    prep->bn.flatten_ids = at::Tensor();  // an output of the call, or a tensor it was given
+    prep->bn.ids = nullptr;
+    std::lock_guard<std::mutex> lock(mu_);
+    if (spares_.size() < kSpares) spares_.push_back(std::move(prep));
+  }
+
+ private:
+  std::mutex mu_;
+  std::vector<std::unique_ptr<Prepared<scalar_t>>> spares_;
+};
+
+// Never destroyed: a kernel may still run during static destruction.
+template <typename scalar_t>
+SparePool<scalar_t>& spare_pool() {
+  static auto* pool = new SparePool<scalar_t>();
+  return *pool;
+}
+
+}  // namespace
+
+template <typename scalar_t>
+Workspace<scalar_t>::Workspace() : prep_(spare_pool<scalar_t>().take()) {}
+
+template <typename scalar_t>
+Workspace<scalar_t>::~Workspace() {
+  spare_pool<scalar_t>().put(std::move(prep_));
+}
+
+#define GLSS_INSTANTIATE(T)                                                                  \
+  template void prepare_splats<T>(const at::Tensor&, const at::Tensor&, const at::Tensor&,  \
+                                  const at::Tensor&, int64_t, int64_t, int64_t,             \
+                                  Prepared<T>&);                                            \
+  template void prepare<T>(const at::Tensor&, const at::Tensor&, const at::Tensor&,         \
+                           const at::Tensor&, int64_t, int64_t, int64_t, bool, Prepared<T>&); \
+  template class Workspace<T>;
+GLSS_INSTANTIATE(float)
+GLSS_INSTANTIATE(double)
+#undef GLSS_INSTANTIATE
 
 }  // namespace cpu
 }  // namespace gaussian_lss

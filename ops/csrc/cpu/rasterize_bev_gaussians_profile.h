@@ -10,10 +10,10 @@
 namespace gaussian_lss {
 namespace cpu {
 namespace prof {
-enum { kCheck, kAlloc, kPre, kSort, kCount, kFill, kLists, kTileLoop, kZero, kStore, kState,
+enum { kCheck, kAlloc, kPre, kSort, kCount, kFill, kLists, kTileLoop, kZero, kStore, kInvert,
        kReduce, kAll, kN };
 inline const char* const names[kN] = {"check", "alloc", "prep", "sort", "count", "fill", "lists",
-                                      "tileloop", "zero", "store", "state", "reduce", "all"};
+                                      "tileloop", "zero", "store", "invert", "reduce", "all"};
 inline double acc[kN];
 inline double now() {
   return std::chrono::duration<double, std::milli>(

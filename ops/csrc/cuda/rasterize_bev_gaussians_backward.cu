@@ -1,8 +1,9 @@
 // Backward of the Gaussian BEV splatting op on CUDA.
 //
-// The binning of the forward is rebuilt (it is deterministic, so the tile lists and the list
-// positions in n_contrib agree), then one block per (sample, tile, channel chunk) walks each
-// pixel's list in reverse from n_contrib - 1 down to 0, 3DGS style:
+// The forward's tile lists are handed on (the op's tile_offsets / flatten_ids; without them
+// the binning is rebuilt, deterministically, so the lists and the positions in n_contrib
+// agree), then one block per (sample, tile, channel chunk) walks each pixel's list in reverse
+// from n_contrib - 1 down to 0, 3DGS style:
 //   T_i = T_{i+1} / (1 - a_i)                         (starting from final_T)
 //   dL/df_i  = a_i T_i gout
 //   dL/da_i  = T_i (f_i . gout) - (S_i . gout) / (1 - a_i),   S_i = sum_{j after i} f_j a_j T_j
@@ -41,7 +42,7 @@ __global__ void __launch_bounds__(kBlockSize)
   const bool inside = bt.px < p.width && bt.py < p.height;
   const T pcx = static_cast<T>(bt.px) + T(0.5);
   const T pcy = static_cast<T>(bt.py) + T(0.5);
-  const int2 range = p.ranges[bt.tile_global];
+  const int2 range = tile_range(p, bt.tile_global);
   const int list_len = range.y - range.x;
   const int64_t c0 = static_cast<int64_t>(bt.chunk) * CH;
   const int nc = static_cast<int>(p.channels - c0 < CH ? p.channels - c0 : CH);
@@ -260,8 +261,17 @@ Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
     return failure(Status::kBadArgument, "null grad_out / final_T / n_contrib");
   }
 
+  if (a.tile_offsets == nullptr && (a.flatten_ids != nullptr || a.num_pairs != 0)) {
+    return failure(Status::kBadArgument, "flatten_ids without tile_offsets");
+  }
+  // The forward's lists when given (only the per-Gaussian preprocessing and a check of the
+  // lists run), else the same binning again.
+  BinningTarget target;
+  target.given_offsets = a.tile_offsets;
+  target.given_ids = a.flatten_ids;
+  target.given_pairs = a.num_pairs;
   Binning<T> bins;
-  GLSS_RESULT_TRY(bin_gaussians(in, scratch, stream, &bins));
+  GLSS_RESULT_TRY(bin_gaussians(in, target, scratch, stream, &bins));
   if (bins.num_pairs == 0) return Result{};  // no Gaussian reaches any pixel
 
   double* grad_scalars = nullptr;
@@ -277,8 +287,10 @@ Result backward_impl(const GaussianInputs<T>& in, const BackwardArgs<T>& a,
   if (num_blocks >= (int64_t{1} << 31)) return failure(Status::kTooLarge, "grid too large");
 
   RenderParams<T> p;
-  p.ranges = bins.ranges;
+  p.offsets = bins.offsets;
   p.point_list = bins.point_list;
+  p.num_pairs = bins.num_pairs;
+  p.num_tiles = in.batch_size * tiles_per_sample;
   p.means = in.means;
   p.conic = bins.conic;
   p.opacities = in.opacities;

@@ -51,6 +51,24 @@ inline cuda::ScratchAllocator make_allocator(TorchScratch& scratch) {
   return cuda::ScratchAllocator{&allocate_scratch, &scratch};
 }
 
+// The forward's flatten_ids output, allocated once the binning knows its length.
+struct TorchLists {
+  at::TensorOptions options;  // int32 on the op's device
+  TorchScratch* scratch;      // where an allocation error is kept
+  at::Tensor ids;
+};
+
+inline int32_t* allocate_lists(void* context, int64_t num_pairs) {
+  auto* lists = static_cast<TorchLists*>(context);
+  try {
+    lists->ids = at::empty({num_pairs}, lists->options);
+    return lists->ids.data_ptr<int32_t>();
+  } catch (...) {
+    lists->scratch->error = std::current_exception();
+    return nullptr;
+  }
+}
+
 inline void check_result(const cuda::Result& r, const char* op, const TorchScratch& scratch,
                          const at::Tensor& means, const at::Tensor& covs,
                          const at::Tensor& opacities, const at::Tensor& batch_ids,
@@ -62,6 +80,8 @@ inline void check_result(const cuda::Result& r, const char* op, const TorchScrat
     case cuda::Status::kAllocationFailed:
       if (scratch.error) std::rethrow_exception(scratch.error);
       TORCH_CHECK(false, op, ": allocating scratch memory (", r.where, ") failed");
+    case cuda::Status::kBadLists:
+      TORCH_CHECK_VALUE(false, op, ": ", r.where, " (a forward's binning of these inputs)");
     case cuda::Status::kBadBatchId:  // the offending row is read back, on the error path only
     case cuda::Status::kBadValue:
       throw_bad_value(op, r.bad_check, r.index, means, covs, opacities, batch_ids,
@@ -110,10 +130,10 @@ inline cuda::GaussianInputs<scalar_t> gaussian_inputs(const at::Tensor& means, c
 }
 
 template <typename Device>
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward(
-    const at::Tensor& means_in, const at::Tensor& covs_in, const at::Tensor& features_in,
-    const at::Tensor& opacities_in, const at::Tensor& batch_ids_in, int64_t batch_size,
-    int64_t height, int64_t width, c10::string_view blend) {
+ForwardResult forward(const at::Tensor& means_in, const at::Tensor& covs_in,
+                      const at::Tensor& features_in, const at::Tensor& opacities_in,
+                      const at::Tensor& batch_ids_in, int64_t batch_size, int64_t height,
+                      int64_t width, c10::string_view blend) {
   const cuda::Blend mode = parse_cuda_blend(blend, Device::kForwardOp);
   check_inputs<Device>(Device::kForwardOp, means_in, covs_in, features_in, opacities_in,
                        batch_ids_in, batch_size, height, width);
@@ -125,11 +145,16 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward(
   const auto batch_ids = batch_ids_in.contiguous();
   const int64_t C = features.size(1);
   const auto fopts = features.options();
+  const auto iopts = fopts.dtype(at::kInt);
   // The kernels write every element, the empty-input case included.
   auto out = at::empty({batch_size, C, height, width}, fopts);
   auto final_T = at::empty({batch_size, height, width}, fopts);
-  auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
+  auto n_contrib = at::empty({batch_size, height, width}, iopts);
+  auto tile_offsets = at::empty({batch_size, (height + cuda::kTileSize - 1) / cuda::kTileSize,
+                                 (width + cuda::kTileSize - 1) / cuda::kTileSize},
+                                iopts);
   TorchScratch scratch{fopts.dtype(at::kByte), {}, nullptr};
+  TorchLists lists{iopts, &scratch, at::empty({0}, iopts)};
   const cudaStream_t stream = Device::stream(means);
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cuda", [&] {
     const auto in = gaussian_inputs<scalar_t>(means, covs, features, opacities, batch_ids,
@@ -138,26 +163,33 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> forward(
     o.out = out.data_ptr<scalar_t>();
     o.final_T = final_T.data_ptr<scalar_t>();
     o.n_contrib = n_contrib.data_ptr<int32_t>();
+    o.tile_offsets = tile_offsets.data_ptr<int32_t>();
+    o.flatten_ids = cuda::ListAllocator{&allocate_lists, &lists};
     const cuda::Result r = cuda::rasterize_forward(in, o, make_allocator(scratch), stream);
     check_result(r, Device::kForwardOp, scratch, means, covs, opacities, batch_ids,
                  batch_size);
   });
-  // The CUDA backward rebuilds its binning from the inputs: its state carries nothing.
-  return {out, final_T, n_contrib, at::zeros({kStateSize}, fopts.dtype(at::kLong))};
+  return {out, final_T, n_contrib, tile_offsets, lists.ids};
 }
 
 template <typename Device>
-std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward(
-    const at::Tensor& grad_out_in, const at::Tensor& means_in, const at::Tensor& covs_in,
-    const at::Tensor& features_in, const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
-    const at::Tensor& final_T_in, const at::Tensor& n_contrib_in, int64_t batch_size,
-    int64_t height, int64_t width, c10::string_view blend,
-    const c10::optional<at::Tensor>& /*state: none needed*/) {
+BackwardResult backward(const at::Tensor& grad_out_in, const at::Tensor& means_in,
+                        const at::Tensor& covs_in, const at::Tensor& features_in,
+                        const at::Tensor& opacities_in, const at::Tensor& batch_ids_in,
+                        const at::Tensor& final_T_in, const at::Tensor& n_contrib_in,
+                        int64_t batch_size, int64_t height, int64_t width,
+                        c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets_in,
+                        const c10::optional<at::Tensor>& flatten_ids_in) {
   const cuda::Blend mode = parse_cuda_blend(blend, Device::kBackwardOp);
   check_inputs<Device>(Device::kBackwardOp, means_in, covs_in, features_in, opacities_in,
                        batch_ids_in, batch_size, height, width);
   check_backward_state(Device::kBackwardOp, grad_out_in, final_T_in, n_contrib_in, features_in,
                        batch_size, height, width);
+  const bool given = check_binning(Device::kBackwardOp, tile_offsets_in, flatten_ids_in,
+                                   features_in, batch_size, height, width);
+  TORCH_CHECK_VALUE(!given || flatten_ids_in->numel() < (int64_t{1} << 31), Device::kBackwardOp,
+                    ": flatten_ids must have fewer than 2^31 elements, got ",
+                    flatten_ids_in->numel());
   const int64_t N = features_in.size(0);
   const int64_t C = features_in.size(1);
   const typename Device::Guard guard(means_in.device());
@@ -170,6 +202,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward(
   const auto grad_out = grad_out_in.contiguous();
   const auto final_T = final_T_in.contiguous();
   const auto n_contrib = n_contrib_in.contiguous();
+  const auto tile_offsets = given ? tile_offsets_in->contiguous() : at::Tensor();
+  const auto flatten_ids = given ? flatten_ids_in->contiguous() : at::Tensor();
   const auto fopts = features.options();
   auto grad_means = at::empty({N, 2}, fopts);
   auto grad_covs = at::empty({N, 3}, fopts);
@@ -184,6 +218,11 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> backward(
     a.grad_out = grad_out.data_ptr<scalar_t>();
     a.final_T = final_T.data_ptr<scalar_t>();
     a.n_contrib = n_contrib.data_ptr<int32_t>();
+    if (given) {  // the forward's lists: no binning again
+      a.tile_offsets = tile_offsets.data_ptr<int32_t>();
+      a.num_pairs = flatten_ids.numel();
+      a.flatten_ids = a.num_pairs > 0 ? flatten_ids.data_ptr<int32_t>() : nullptr;
+    }
     a.grad_means = grad_means.data_ptr<scalar_t>();
     a.grad_covs = grad_covs.data_ptr<scalar_t>();
     a.grad_features = grad_features.data_ptr<scalar_t>();

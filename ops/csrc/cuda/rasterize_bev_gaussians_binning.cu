@@ -2,7 +2,8 @@
 // the backward: per-Gaussian preprocessing, a rank per Gaussian (for "alpha" its position in a
 // stable sort on descending opacity; for "sum" its index, the CPU kernel's summation order),
 // duplication into 64-bit (sample * tiles + tile, rank) keys, a CUB radix sort of those keys
-// and the [start, end) range of every tile in the sorted list.
+// and the start of every tile's run in the sorted list (the op's tile_offsets / flatten_ids).
+// Given a forward's lists instead, only the preprocessing runs, and a check of those lists.
 // CUDA runtime and CUB (behind rasterize_bev_gaussians_device_algorithms.cuh) only.
 #include "rasterize_bev_gaussians_common.cuh"
 #include "rasterize_bev_gaussians_device_algorithms.cuh"
@@ -151,28 +152,43 @@ __global__ void duplicate_kernel(int64_t n, const int64_t* __restrict__ batch_id
   }
 }
 
-// ranges[tile] = [first, last + 1) of the tile's run in the sorted keys (ranges pre-zeroed, so
-// tiles that no Gaussian touches stay empty).
-__global__ void ranges_kernel(int64_t num_pairs, const unsigned long long* __restrict__ keys,
-                              int rank_bits, int2* __restrict__ ranges) {
+// offsets[t] = the first sorted position whose tile is >= t (num_pairs when none): where tile
+// t's run starts, gsplat's isect_offsets. Each boundary between runs (and both ends) fills the
+// offsets of the tiles in between, so every tile is written once (num_pairs > 0).
+__global__ void offsets_kernel(int64_t num_pairs, const unsigned long long* __restrict__ keys,
+                               int rank_bits, int64_t num_tiles, int32_t* __restrict__ offsets) {
   const int64_t idx = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
   if (idx >= num_pairs) return;
-  const unsigned long long tile = keys[idx] >> rank_bits;
+  const int64_t tile = static_cast<int64_t>(keys[idx] >> rank_bits);
   if (idx == 0) {
-    ranges[tile].x = 0;
+    for (int64_t t = 0; t <= tile; ++t) offsets[t] = 0;
   } else {
-    const unsigned long long prev = keys[idx - 1] >> rank_bits;
-    if (prev != tile) {
-      ranges[prev].y = static_cast<int>(idx);
-      ranges[tile].x = static_cast<int>(idx);
-    }
+    const int64_t prev = static_cast<int64_t>(keys[idx - 1] >> rank_bits);
+    for (int64_t t = prev + 1; t <= tile; ++t) offsets[t] = static_cast<int32_t>(idx);
   }
-  if (idx == num_pairs - 1) ranges[tile].y = static_cast<int>(num_pairs);
+  if (idx == num_pairs - 1) {
+    for (int64_t t = tile + 1; t < num_tiles; ++t) offsets[t] = static_cast<int32_t>(num_pairs);
+  }
+}
+
+// Sets *bad when the handed-on lists could make the render kernels read out of bounds:
+// offsets not non-decreasing in [0, num_pairs], or an id outside [0, n).
+__global__ void check_lists_kernel(int64_t num_tiles, const int32_t* __restrict__ offsets,
+                                   int64_t num_pairs, const int32_t* __restrict__ ids, int64_t n,
+                                   int* __restrict__ bad) {
+  const int64_t idx = static_cast<int64_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  bool wrong = false;
+  if (idx < num_tiles) {
+    const int64_t o = offsets[idx];
+    wrong = o < 0 || o > num_pairs || (idx > 0 && offsets[idx - 1] > o);
+  }
+  if (idx < num_pairs) wrong = wrong || ids[idx] < 0 || ids[idx] >= n;
+  if (wrong) atomicMax(bad, 1);
 }
 
 template <typename T>
-Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
-                          cudaStream_t stream, Binning<T>* out) {
+Result bin_gaussians_impl(const GaussianInputs<T>& in, const BinningTarget& target,
+                          ScratchAllocator scratch, cudaStream_t stream, Binning<T>* out) {
   using OKey = typename OpacityKey<T>::type;
   const int64_t n = in.num_gaussians;
   const int height = static_cast<int>(in.height);
@@ -181,6 +197,7 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   const int tiles_y = (height + kTileSize - 1) / kTileSize;
   const int64_t tiles_per_sample = static_cast<int64_t>(tiles_x) * tiles_y;
   const int64_t num_tiles = tiles_per_sample * in.batch_size;
+  const bool given = target.given_offsets != nullptr;
   out->tiles_x = tiles_x;
   out->tiles_y = tiles_y;
   out->num_pairs = 0;
@@ -188,14 +205,32 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   const int rank_bits = bit_width(n > 0 ? static_cast<uint64_t>(n - 1) : 0);
   const int tile_bits = bit_width(num_tiles > 0 ? static_cast<uint64_t>(num_tiles - 1) : 0);
   if (rank_bits + tile_bits > 64) return failure(Status::kTooLarge, "sort key wider than 64 bits");
-
-  int2* ranges = nullptr;
-  GLSS_RESULT_TRY(take(scratch, static_cast<std::size_t>(num_tiles), &ranges, "tile ranges"));
-  if (num_tiles > 0) {
-    GLSS_CUDA_TRY(cudaMemsetAsync(ranges, 0, sizeof(int2) * num_tiles, stream),
-                  "cudaMemsetAsync(tile ranges)");
+  if (given && (target.given_pairs < 0 || (target.given_pairs > 0 && target.given_ids == nullptr))) {
+    return failure(Status::kBadArgument, "null flatten_ids");
   }
-  out->ranges = ranges;
+
+  int32_t* offsets_out = nullptr;
+  if (!given) {
+    offsets_out = target.offsets_out;
+    if (offsets_out == nullptr) {
+      GLSS_RESULT_TRY(take(scratch, static_cast<std::size_t>(num_tiles), &offsets_out,
+                           "tile offsets"));
+    }
+    if (num_tiles > 0) {  // stays so when there is no pair (offsets_kernel fills the rest)
+      GLSS_CUDA_TRY(cudaMemsetAsync(offsets_out, 0, sizeof(int32_t) * num_tiles, stream),
+                    "cudaMemsetAsync(tile offsets)");
+    }
+  }
+  out->offsets = given ? target.given_offsets : offsets_out;
+  // The lists' storage, once their length is known (from the allocator when there is one).
+  auto list_storage = [&](int64_t count, int32_t** ptr) -> Result {
+    if (target.lists_out != nullptr) {
+      *ptr = target.lists_out->allocate(target.lists_out->context, count);
+      if (*ptr == nullptr && count > 0) return failure(Status::kAllocationFailed, "flatten_ids");
+      return Result{};
+    }
+    return take(scratch, static_cast<std::size_t>(count > 0 ? count : 1), ptr, "point list");
+  };
 
   T* conic = nullptr;
   T* radius = nullptr;
@@ -204,8 +239,8 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   out->conic = conic;
   out->radius = radius;
   int32_t* point_list = nullptr;
-  if (n == 0) {
-    GLSS_RESULT_TRY(take(scratch, 1, &point_list, "point list"));
+  if (n == 0 && !given) {
+    GLSS_RESULT_TRY(list_storage(0, &point_list));
     out->point_list = point_list;
     return Result{};
   }
@@ -219,7 +254,8 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   int32_t* order_out = nullptr;
   uint32_t* rank = nullptr;
   unsigned long long* first_bad = nullptr;
-  const std::size_t un = static_cast<std::size_t>(n);
+  int* lists_bad = nullptr;
+  const std::size_t un = static_cast<std::size_t>(n > 0 ? n : 1);
   GLSS_RESULT_TRY(take(scratch, un, &tile_rect, "tile rectangles"));
   GLSS_RESULT_TRY(take(scratch, un, &touched, "tile counts"));
   GLSS_RESULT_TRY(take(scratch, un, &offsets, "tile offsets"));
@@ -229,57 +265,78 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, un, &order_out, "sorted opacity order"));
   GLSS_RESULT_TRY(take(scratch, un, &rank, "ranks"));
   GLSS_RESULT_TRY(take(scratch, 1, &first_bad, "error flag"));
+  GLSS_RESULT_TRY(take(scratch, 1, &lists_bad, "list check flag"));
   // All ones = no bad value (atomicMin lowers it to the first bad 4 i + check).
   GLSS_CUDA_TRY(cudaMemsetAsync(first_bad, 0xff, sizeof(unsigned long long), stream),
                 "cudaMemsetAsync(error flag)");
+  GLSS_CUDA_TRY(cudaMemsetAsync(lists_bad, 0, sizeof(int), stream),
+                "cudaMemsetAsync(list check flag)");
 
-  GLSS_CUDA_TRY(launch_kernel(preprocess_kernel<T>, blocks_for(n, kThreads), kThreads, 0, stream,
-                              n, in.means, in.covs, in.opacities, in.batch_ids, in.batch_size,
-                              height, width, conic, radius, tile_rect, touched, okeys_in,
-                              order_in, first_bad),
-                "preprocess_kernel launch");
-
-  // Inclusive prefix sum of the per-Gaussian tile counts (int64: cannot overflow).
-  std::size_t scan_bytes = 0;
-  GLSS_CUDA_TRY(device::inclusive_sum(nullptr, scan_bytes, touched, offsets,
-                                              static_cast<int>(n), stream),
-                "device::inclusive_sum (size query)");
-  char* scan_temp = nullptr;
-  GLSS_RESULT_TRY(take(scratch, scan_bytes, &scan_temp, "scan temp"));
-  GLSS_CUDA_TRY(device::inclusive_sum(scan_temp, scan_bytes, touched, offsets,
-                                              static_cast<int>(n), stream),
-                "device::inclusive_sum");
+  if (n > 0) {
+    GLSS_CUDA_TRY(launch_kernel(preprocess_kernel<T>, blocks_for(n, kThreads), kThreads, 0,
+                                stream, n, in.means, in.covs, in.opacities, in.batch_ids,
+                                in.batch_size, height, width, conic, radius, tile_rect, touched,
+                                okeys_in, order_in, first_bad),
+                  "preprocess_kernel launch");
+  }
 
   const bool by_opacity = in.blend == Blend::kAlpha;
-  if (by_opacity) {
-    // Stable radix sort on the descending-opacity key; values start as 0..N-1, so ties keep
-    // the lower index first, exactly a stable sort on -o.
-    std::size_t osort_bytes = 0;
-    GLSS_CUDA_TRY(device::sort_pairs(nullptr, osort_bytes, okeys_in, okeys_out,
-                                                  order_in, order_out, static_cast<int>(n), 0,
-                                                  static_cast<int>(8 * sizeof(OKey)), stream),
-                  "device::sort_pairs(opacity) (size query)");
-    char* osort_temp = nullptr;
-    GLSS_RESULT_TRY(take(scratch, osort_bytes, &osort_temp, "opacity sort temp"));
-    GLSS_CUDA_TRY(device::sort_pairs(osort_temp, osort_bytes, okeys_in, okeys_out,
-                                                  order_in, order_out, static_cast<int>(n), 0,
-                                                  static_cast<int>(8 * sizeof(OKey)), stream),
-                  "device::sort_pairs(opacity)");
+  if (given) {
+    const int64_t checks = num_tiles > target.given_pairs ? num_tiles : target.given_pairs;
+    if (checks > 0) {
+      GLSS_CUDA_TRY(launch_kernel(check_lists_kernel, blocks_for(checks, kThreads), kThreads, 0,
+                                  stream, num_tiles, target.given_offsets, target.given_pairs,
+                                  target.given_ids, n, lists_bad),
+                    "check_lists_kernel launch");
+    }
+  } else {
+    // Inclusive prefix sum of the per-Gaussian tile counts (int64: cannot overflow).
+    std::size_t scan_bytes = 0;
+    GLSS_CUDA_TRY(device::inclusive_sum(nullptr, scan_bytes, touched, offsets,
+                                        static_cast<int>(n), stream),
+                  "device::inclusive_sum (size query)");
+    char* scan_temp = nullptr;
+    GLSS_RESULT_TRY(take(scratch, scan_bytes, &scan_temp, "scan temp"));
+    GLSS_CUDA_TRY(device::inclusive_sum(scan_temp, scan_bytes, touched, offsets,
+                                        static_cast<int>(n), stream),
+                  "device::inclusive_sum");
+
+    if (by_opacity) {
+      // Stable radix sort on the descending-opacity key; values start as 0..N-1, so ties keep
+      // the lower index first, exactly a stable sort on -o.
+      std::size_t osort_bytes = 0;
+      GLSS_CUDA_TRY(device::sort_pairs(nullptr, osort_bytes, okeys_in, okeys_out, order_in,
+                                       order_out, static_cast<int>(n), 0,
+                                       static_cast<int>(8 * sizeof(OKey)), stream),
+                    "device::sort_pairs(opacity) (size query)");
+      char* osort_temp = nullptr;
+      GLSS_RESULT_TRY(take(scratch, osort_bytes, &osort_temp, "opacity sort temp"));
+      GLSS_CUDA_TRY(device::sort_pairs(osort_temp, osort_bytes, okeys_in, okeys_out, order_in,
+                                       order_out, static_cast<int>(n), 0,
+                                       static_cast<int>(8 * sizeof(OKey)), stream),
+                    "device::sort_pairs(opacity)");
+    }
+    GLSS_CUDA_TRY(launch_kernel(rank_kernel, blocks_for(n, kThreads), kThreads, 0, stream, n,
+                                by_opacity ? order_out : nullptr, rank),
+                  "rank_kernel launch");
   }
-  GLSS_CUDA_TRY(launch_kernel(rank_kernel, blocks_for(n, kThreads), kThreads, 0, stream, n,
-                              by_opacity ? order_out : nullptr, rank),
-                "rank_kernel launch");
 
   // The number of (Gaussian, tile) pairs sizes the key arrays: read it (and the value
-  // check) back to the host. Pageable host memory makes the copy synchronous; the stream
-  // synchronisation also surfaces errors of the kernels above.
+  // check, and the check of given lists) back to the host. Pageable host memory makes the
+  // copies synchronous; the stream synchronisation also surfaces errors of the kernels above.
   int64_t total = 0;
   unsigned long long bad = 0;
-  GLSS_CUDA_TRY(cudaMemcpyAsync(&total, offsets + (n - 1), sizeof(int64_t),
-                                cudaMemcpyDeviceToHost, stream),
-                "cudaMemcpyAsync(pair count)");
+  int lists_wrong = 0;
+  if (!given) {
+    GLSS_CUDA_TRY(cudaMemcpyAsync(&total, offsets + (n - 1), sizeof(int64_t),
+                                  cudaMemcpyDeviceToHost, stream),
+                  "cudaMemcpyAsync(pair count)");
+  }
   GLSS_CUDA_TRY(cudaMemcpyAsync(&bad, first_bad, sizeof(bad), cudaMemcpyDeviceToHost, stream),
                 "cudaMemcpyAsync(error flag)");
+  GLSS_CUDA_TRY(cudaMemcpyAsync(&lists_wrong, lists_bad, sizeof(lists_wrong),
+                                cudaMemcpyDeviceToHost, stream),
+                "cudaMemcpyAsync(list check flag)");
   GLSS_CUDA_TRY(cudaStreamSynchronize(stream), "cudaStreamSynchronize(after preprocessing)");
   if (bad != ~0ull) {
     const BadValue check = static_cast<BadValue>(bad % kNumChecks);
@@ -292,15 +349,22 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
     r.bad_check = check;
     return r;
   }
+  if (given) {
+    if (lists_wrong != 0) {
+      return failure(Status::kBadLists,
+                     "tile_offsets must be non-decreasing in [0, E] and flatten_ids in [0, N)");
+    }
+    out->num_pairs = target.given_pairs;
+    out->point_list = target.given_ids;
+    return Result{};
+  }
   if (total >= (int64_t{1} << 31)) {
     return failure(Status::kTooLarge, "more than 2^31 - 1 Gaussian-tile pairs");
   }
   out->num_pairs = total;
-  if (total == 0) {
-    GLSS_RESULT_TRY(take(scratch, 1, &point_list, "point list"));
-    out->point_list = point_list;
-    return Result{};
-  }
+  GLSS_RESULT_TRY(list_storage(total, &point_list));
+  out->point_list = point_list;
+  if (total == 0) return Result{};
 
   const std::size_t ut = static_cast<std::size_t>(total);
   unsigned long long* keys_in = nullptr;
@@ -309,7 +373,6 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
   GLSS_RESULT_TRY(take(scratch, ut, &keys_in, "tile keys"));
   GLSS_RESULT_TRY(take(scratch, ut, &keys_out, "sorted tile keys"));
   GLSS_RESULT_TRY(take(scratch, ut, &values_in, "tile values"));
-  GLSS_RESULT_TRY(take(scratch, ut, &point_list, "point list"));
 
   GLSS_CUDA_TRY(launch_kernel(duplicate_kernel, blocks_for(n, kThreads), kThreads, 0, stream, n,
                               in.batch_ids, tile_rect, offsets, touched, rank, tiles_x,
@@ -330,23 +393,22 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, ScratchAllocator scratch,
                                                 0, end_bit, stream),
                 "device::sort_pairs(tile keys)");
 
-  GLSS_CUDA_TRY(launch_kernel(ranges_kernel, blocks_for(total, kThreads), kThreads, 0, stream,
-                              total, keys_out, rank_bits, ranges),
-                "ranges_kernel launch");
-  out->point_list = point_list;
+  GLSS_CUDA_TRY(launch_kernel(offsets_kernel, blocks_for(total, kThreads), kThreads, 0, stream,
+                              total, keys_out, rank_bits, num_tiles, offsets_out),
+                "offsets_kernel launch");
   return Result{};
 }
 
 }  // namespace
 
-Result bin_gaussians(const GaussianInputs<float>& in, ScratchAllocator scratch,
-                     cudaStream_t stream, Binning<float>* out) {
-  return bin_gaussians_impl(in, scratch, stream, out);
+Result bin_gaussians(const GaussianInputs<float>& in, const BinningTarget& target,
+                     ScratchAllocator scratch, cudaStream_t stream, Binning<float>* out) {
+  return bin_gaussians_impl(in, target, scratch, stream, out);
 }
 
-Result bin_gaussians(const GaussianInputs<double>& in, ScratchAllocator scratch,
-                     cudaStream_t stream, Binning<double>* out) {
-  return bin_gaussians_impl(in, scratch, stream, out);
+Result bin_gaussians(const GaussianInputs<double>& in, const BinningTarget& target,
+                     ScratchAllocator scratch, cudaStream_t stream, Binning<double>* out) {
+  return bin_gaussians_impl(in, target, scratch, stream, out);
 }
 
 }  // namespace detail
@@ -367,6 +429,8 @@ const char* status_message(Status status) {
       return "problem too large for the CUDA kernels";
     case Status::kBadArgument:
       return "bad argument";
+    case Status::kBadLists:
+      return "tile_offsets / flatten_ids are not a binning of these Gaussians";
   }
   return "unknown status";
 }

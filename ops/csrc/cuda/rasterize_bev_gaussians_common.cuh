@@ -232,23 +232,35 @@ __device__ __forceinline__ PixelAlpha<T> pixel_alpha(T px, T py, T mx, T my, T a
 
 // ---------------------------------------------------------------------------------------------
 // Binning: per-Gaussian preprocessing, duplication into (sample, tile, rank) keys, radix sort,
-// tile ranges. The forward and the backward run it identically, so their lists agree.
+// tile offsets. The forward runs it and returns the lists; the backward walks those, or runs
+// it identically when it is not given them, so their lists agree.
 
 template <typename T>
 struct Binning {
   const T* conic = nullptr;          // (N, 3) A, B, Cc (zeros for invalid Gaussians)
   const T* radius = nullptr;         // (N,)
-  const int2* ranges = nullptr;      // (B * tiles_y * tiles_x,): [start, end) into point_list
+  const int32_t* offsets = nullptr;  // (B * tiles_y * tiles_x,): list starts in point_list
   const int32_t* point_list = nullptr;  // (num_pairs,): Gaussian index, sorted by key
   int64_t num_pairs = 0;
   int tiles_x = 0;
   int tiles_y = 0;
 };
 
-Result bin_gaussians(const GaussianInputs<float>& in, ScratchAllocator scratch,
-                     cudaStream_t stream, Binning<float>* out);
-Result bin_gaussians(const GaussianInputs<double>& in, ScratchAllocator scratch,
-                     cudaStream_t stream, Binning<double>* out);
+// Where bin_gaussians puts the lists: offsets_out (num_tiles int32) and lists_out, or scratch
+// memory where they are null. With given_offsets / given_ids (a forward's lists, num_pairs
+// given_pairs) it only preprocesses (conics, radii, the value check) and checks those lists.
+struct BinningTarget {
+  int32_t* offsets_out = nullptr;
+  const ListAllocator* lists_out = nullptr;
+  const int32_t* given_offsets = nullptr;
+  const int32_t* given_ids = nullptr;
+  int64_t given_pairs = 0;
+};
+
+Result bin_gaussians(const GaussianInputs<float>& in, const BinningTarget& target,
+                     ScratchAllocator scratch, cudaStream_t stream, Binning<float>* out);
+Result bin_gaussians(const GaussianInputs<double>& in, const BinningTarget& target,
+                     ScratchAllocator scratch, cudaStream_t stream, Binning<double>* out);
 
 // Checks shared by the forward and backward launchers.
 template <typename T>
@@ -300,8 +312,10 @@ inline int chunk_width(int64_t channels) {
 // Parameters of the per-tile render kernels (forward and backward).
 template <typename T>
 struct RenderParams {
-  const int2* ranges;         // (B * tiles_per_sample,)
+  const int32_t* offsets;     // (num_tiles,): list starts in point_list
   const int32_t* point_list;  // sorted Gaussian indices
+  int64_t num_pairs;          // length of point_list
+  int64_t num_tiles;          // B * tiles_per_sample
   const T* means;             // (N, 2)
   const T* conic;             // (N, 3)
   const T* opacities;         // (N,)
@@ -314,6 +328,14 @@ struct RenderParams {
   int tiles_x;
   int num_chunks;             // ceil(C / CH), at least 1
 };
+
+// [start, end) of tile t's list in point_list.
+template <typename T>
+__device__ __forceinline__ int2 tile_range(const RenderParams<T>& p, int64_t t) {
+  const int start = p.offsets[t];
+  const int end = t + 1 < p.num_tiles ? p.offsets[t + 1] : static_cast<int>(p.num_pairs);
+  return make_int2(start, end);
+}
 
 // Which (sample, tile, channel chunk) a block renders: blocks are numbered
 // (sample * tiles_per_sample + tile) * num_chunks + chunk, so the chunks of one tile run side

@@ -22,8 +22,9 @@
 namespace gaussian_lss {
 namespace cuda {
 
-// Square tiles of kTileSize x kTileSize pixels, one thread per pixel.
-constexpr int kTileSize = 16;
+// Square tiles of kTileSize x kTileSize pixels, one thread per pixel (the op's kBinTile: the
+// tile_offsets output has one element per tile).
+constexpr int kTileSize = kBinTile;
 constexpr int kBlockSize = kTileSize * kTileSize;
 
 enum class Blend : int { kAlpha = 0, kSum = 1 };
@@ -39,6 +40,15 @@ struct ScratchAllocator {
   void* context;
 };
 
+// Where the forward writes its tile lists (the op's flatten_ids output): `allocate(context,
+// num_pairs)` is called once, after the binning has counted the (Gaussian, tile) pairs, and
+// returns device memory for num_pairs int32 (nullptr for num_pairs > 0 makes the launcher
+// stop with Status::kAllocationFailed; for num_pairs = 0 any pointer, null included).
+struct ListAllocator {
+  int32_t* (*allocate)(void* context, int64_t num_pairs);
+  void* context;
+};
+
 enum class Status : int {
   kOk = 0,
   kCudaError,          // a CUDA runtime call or kernel launch failed: see cuda_error / where
@@ -47,6 +57,7 @@ enum class Status : int {
   kBadValue,           // non-finite means[i] / covs[i], or opacities[i] outside [0, 1]
   kTooLarge,           // sizes beyond what the 32-bit list positions / 64-bit keys can hold
   kBadArgument,        // negative size, null pointer for a non-empty array, unknown blend
+  kBadLists,           // the backward's tile_offsets / flatten_ids are not a binning of N
 };
 
 struct Result {
@@ -78,35 +89,48 @@ struct GaussianInputs {
   Blend blend = Blend::kAlpha;
 };
 
+// The tile lists (../rasterize_bev_gaussians.h): tiles numbered (sample * tiles_y + tile row)
+// * tiles_x + tile column; tile t's list is flatten_ids[tile_offsets[t] .. tile_offsets[t + 1])
+// (num_pairs for the last tile), the Gaussian indices in compositing order.
 template <typename T>
 struct ForwardOutputs {
   T* out = nullptr;              // (B, C, H, W), every element written
   T* final_T = nullptr;          // (B, H, W), every element written (ones for "sum")
   int32_t* n_contrib = nullptr;  // (B, H, W): 1 + position, in the pixel's tile list, of the
                                  // last composited Gaussian (0 if none)
+  int32_t* tile_offsets = nullptr;  // (B * tiles_y * tiles_x), every element written
+  ListAllocator flatten_ids{};      // the lists' storage (num_pairs int32), written
 };
 
 template <typename T>
 struct BackwardArgs {
   const T* grad_out = nullptr;         // (B, C, H, W)
-  const T* final_T = nullptr;          // (B, H, W) from the CUDA forward
-  const int32_t* n_contrib = nullptr;  // (B, H, W) from the CUDA forward
+  const T* final_T = nullptr;          // (B, H, W) from the forward
+  const int32_t* n_contrib = nullptr;  // (B, H, W) from the forward
   T* grad_means = nullptr;             // (N, 2), overwritten (the launcher zeroes it)
   T* grad_covs = nullptr;              // (N, 3), overwritten
   T* grad_features = nullptr;          // (N, C), overwritten
   T* grad_opacities = nullptr;         // (N,), overwritten
+  // The forward's lists (both, or both null: the backward bins again, the same lists).
+  // They are checked on the device (offsets non-decreasing in [0, num_pairs], ids in
+  // [0, N): Status::kBadLists), read back with the value check's flag.
+  const int32_t* tile_offsets = nullptr;  // (B * tiles_y * tiles_x)
+  const int32_t* flatten_ids = nullptr;   // (num_pairs)
+  int64_t num_pairs = 0;
 };
 
-// Forward: out, final_T and n_contrib. Queues work on `stream` and synchronises it once (to
-// read the number of Gaussian-tile pairs back to the host before the sort is sized).
+// Forward: out, final_T, n_contrib and the tile lists. Queues work on `stream` and
+// synchronises it once (to read the number of Gaussian-tile pairs back to the host before the
+// sort and the lists are sized).
 Result rasterize_forward(const GaussianInputs<float>& in, const ForwardOutputs<float>& out,
                          ScratchAllocator scratch, cudaStream_t stream);
 Result rasterize_forward(const GaussianInputs<double>& in, const ForwardOutputs<double>& out,
                          ScratchAllocator scratch, cudaStream_t stream);
 
-// Backward: rebuilds the same tile lists as the forward (deterministically), walks each
-// pixel's list in reverse from final_T / n_contrib and accumulates the input gradients with
-// atomics (so their last bits depend on the scheduling). Synchronises `stream` once.
+// Backward: walks each pixel's list (the forward's, handed on in args, or rebuilt the same
+// way when none is given) in reverse from final_T / n_contrib and accumulates the input
+// gradients with atomics (so their last bits depend on the scheduling). Synchronises `stream`
+// once (to read the value check back; with the lists given there is no sort).
 Result rasterize_backward(const GaussianInputs<float>& in, const BackwardArgs<float>& args,
                           ScratchAllocator scratch, cudaStream_t stream);
 Result rasterize_backward(const GaussianInputs<double>& in, const BackwardArgs<double>& args,

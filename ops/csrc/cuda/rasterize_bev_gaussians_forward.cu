@@ -1,6 +1,7 @@
-// Forward of the Gaussian BEV splatting op on CUDA: binning (binning.cu), then one block per
-// (sample, 16x16 tile, channel chunk) that walks the tile's opacity-sorted list in batches of
-// kBlockSize Gaussians staged in shared memory, one thread per pixel.
+// Forward of the Gaussian BEV splatting op on CUDA: binning (binning.cu, its lists written to
+// the op's tile_offsets / flatten_ids outputs), then one block per (sample, 16x16 tile,
+// channel chunk) that walks the tile's opacity-sorted list in batches of kBlockSize Gaussians
+// staged in shared memory, one thread per pixel.
 // CUDA runtime only.
 #include "rasterize_bev_gaussians_common.cuh"
 
@@ -20,7 +21,7 @@ __global__ void __launch_bounds__(kBlockSize)
   const bool inside = bt.px < p.width && bt.py < p.height;
   const T pcx = static_cast<T>(bt.px) + T(0.5);
   const T pcy = static_cast<T>(bt.py) + T(0.5);
-  const int2 range = p.ranges[bt.tile_global];
+  const int2 range = tile_range(p, bt.tile_global);
   const int list_len = range.y - range.x;
   const int64_t c0 = static_cast<int64_t>(bt.chunk) * CH;
   const int nc = static_cast<int>(p.channels - c0 < CH ? p.channels - c0 : CH);
@@ -115,12 +116,17 @@ Result forward_impl(const GaussianInputs<T>& in, const ForwardOutputs<T>& o,
   const int64_t num_pixels = in.batch_size * in.height * in.width;
   if (num_pixels == 0) return Result{};  // every output is empty
   if (o.out == nullptr && in.channels > 0) return failure(Status::kBadArgument, "null out");
-  if (o.final_T == nullptr || o.n_contrib == nullptr) {
-    return failure(Status::kBadArgument, "null final_T / n_contrib");
+  if (o.final_T == nullptr || o.n_contrib == nullptr || o.tile_offsets == nullptr ||
+      o.flatten_ids.allocate == nullptr) {
+    return failure(Status::kBadArgument, "null final_T / n_contrib / tile_offsets / flatten_ids");
   }
 
+  // The lists go straight to the op's outputs: tile_offsets, and flatten_ids from its allocator.
+  BinningTarget target;
+  target.offsets_out = o.tile_offsets;
+  target.lists_out = &o.flatten_ids;
   Binning<T> bins;
-  GLSS_RESULT_TRY(bin_gaussians(in, scratch, stream, &bins));
+  GLSS_RESULT_TRY(bin_gaussians(in, target, scratch, stream, &bins));
 
   const int width_ch = chunk_width<T>(in.channels);
   const int64_t chunks = in.channels > 0 ? (in.channels + width_ch - 1) / width_ch : 1;
@@ -129,8 +135,10 @@ Result forward_impl(const GaussianInputs<T>& in, const ForwardOutputs<T>& o,
   if (num_blocks >= (int64_t{1} << 31)) return failure(Status::kTooLarge, "grid too large");
 
   RenderParams<T> p;
-  p.ranges = bins.ranges;
+  p.offsets = bins.offsets;
   p.point_list = bins.point_list;
+  p.num_pairs = bins.num_pairs;
+  p.num_tiles = in.batch_size * tiles_per_sample;
   p.means = in.means;
   p.conic = bins.conic;
   p.opacities = in.opacities;

@@ -75,7 +75,18 @@ int run_kernels(Blend blend, int channels, int stacked) {
   std::vector<int32_t> n_contrib(pixels);
   std::vector<void*> blocks;
   const ScratchAllocator scratch{&host_alloc, &blocks};
+  // The forward's tile lists, handed to the backward (as the op does).
+  std::vector<int32_t> tile_offsets(static_cast<std::size_t>(batch) * ((height + 15) / 16) *
+                                    ((width + 15) / 16));
+  std::vector<int32_t> flatten_ids;
   ForwardOutputs<T> fo{out.data(), final_t.data(), n_contrib.data()};
+  fo.tile_offsets = tile_offsets.data();
+  fo.flatten_ids = ListAllocator{[](void* context, int64_t num_pairs) -> int32_t* {
+                                   auto* ids = static_cast<std::vector<int32_t>*>(context);
+                                   ids->resize(static_cast<std::size_t>(num_pairs));
+                                   return ids->data();
+                                 },
+                                 &flatten_ids};
   Result r = rasterize_forward(in, fo, scratch, nullptr);
   if (!r.ok()) {
     std::fprintf(stderr, "forward failed: %s (%s): %s\n", status_message(r.status), r.where,
@@ -86,6 +97,9 @@ int run_kernels(Blend blend, int channels, int stacked) {
   for (std::size_t i = 0; i < gout.size(); ++i) gout[i] = static_cast<T>(uniform() - 0.5);
   BackwardArgs<T> ba{gout.data(), final_t.data(), n_contrib.data(), gm.data(), gc.data(),
                      gf.data(), go.data()};
+  ba.tile_offsets = tile_offsets.data();
+  ba.flatten_ids = flatten_ids.data();
+  ba.num_pairs = static_cast<int64_t>(flatten_ids.size());
   r = rasterize_backward(in, ba, scratch, nullptr);
   if (!r.ok()) {
     std::fprintf(stderr, "backward failed: %s (%s): %s\n", status_message(r.status), r.where,
