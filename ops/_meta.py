@@ -10,8 +10,10 @@ The backward's Meta kernel stays in C++ (``ops/csrc/meta/``): its shapes do not 
 
 The argument checks are those of ``ops/csrc/rasterize_bev_gaussians_checks.h`` (the shapes,
 dtypes, devices and sizes, with the same messages and error types), so a call that fails on a
-device fails the same way while tracing. On plain ``meta`` tensors (no fake mode) the checks
-run, and then the call raises: there is no shape to give E (as for ``torch.nonzero``).
+device fails the same way while tracing. On plain ``meta`` tensors (no fake mode, no shape
+environment: e.g. a model run on the meta device for its output shapes) E cannot be a symbol,
+and ``flatten_ids`` gets the placeholder length 0: meta tensors hold no data, and its one
+consumer, the backward op, accepts a list of any length.
 
 A fake mode without a shape environment, or one that does not allow dynamic output shapes
 (Dynamo's default, ``torch._dynamo.config.capture_dynamic_output_shape_ops = False``), gets
@@ -78,10 +80,13 @@ def _forward_abstract(means: Tensor, covs: Tensor, features: Tensor, opacities: 
                       blend: str):
     _check(means, covs, features, opacities, batch_ids, batch_size, height, width, blend)
     b, h, w = batch_size, height, width
-    ctx = torch._custom_ops.get_ctx()  # raises on plain meta tensors (no shape environment)
+    try:
+        ctx = torch._custom_ops.get_ctx()
+    except RuntimeError:  # plain meta tensors: no shape environment to make E a symbol
+        ctx = None
     # E >= 2 is torch 2.1's rule for unbacked sizes (an E of 0 or 1 at run time is harmless:
     # the graph only hands flatten_ids on to the backward op, it never branches on E).
-    num_pairs = ctx.create_unbacked_symint()
+    num_pairs = ctx.create_unbacked_symint() if ctx is not None else 0
     int32 = dict(dtype=torch.int32, device=features.device)
     return (features.new_empty((b, features.shape[1], h, w)), features.new_empty((b, h, w)),
             torch.empty((b, h, w), **int32),

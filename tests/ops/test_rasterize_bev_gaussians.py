@@ -11,6 +11,8 @@ import math
 
 import pytest
 import torch
+from torch._subclasses.fake_tensor import FakeTensorMode
+from torch.fx.experimental.symbolic_shapes import ShapeEnv
 
 import gaussianlss_ops
 from gaussianlss_ops import _extension
@@ -69,8 +71,9 @@ def test_schema_and_registration():
     assert [a.name for a in fwd.arguments] == [
         'means', 'covs', 'features', 'opacities', 'batch_ids', 'batch_size', 'height', 'width',
         'blend']
-    assert [r.name for r in fwd.returns] == ['out', 'final_T', 'n_contrib', 'state']
-    assert [a.name for a in bwd.arguments][-2:] == ['blend', 'state']
+    assert [r.name for r in fwd.returns] == [
+        'out', 'final_T', 'n_contrib', 'tile_offsets', 'flatten_ids']
+    assert [a.name for a in bwd.arguments][-3:] == ['blend', 'tile_offsets', 'flatten_ids']
     assert [r.name for r in bwd.returns] == [
         'grad_means', 'grad_covs', 'grad_features', 'grad_opacities']
     for name in ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward'):
@@ -84,33 +87,60 @@ def test_schema_and_registration():
 @pytest.mark.parametrize('device', DEVICES)
 @pytest.mark.parametrize('blend', ['alpha', 'sum'])
 def test_opcheck(blend, device):
-    # torch 2.1.2's optests need `expecttest` (in requirements/stack.in); all five checks:
-    # schema, autograd registration, fake tensors (the Meta kernels) and AOT autograd with
-    # static and dynamic shapes.
+    # torch 2.1.2's optests need `expecttest` (in requirements/stack.in). Schema and autograd
+    # registration pass. The forward's flatten_ids has a data-dependent length, and torch 2.1
+    # handles such an output only where a shape environment allows it: the fake-tensor and
+    # static AOT checks (a fake mode without one) get DynamicOutputShapeException, as for any
+    # op of data-dependent output shape (torch.nonzero), and the dynamic AOT check stops in
+    # the min-cut partitioner, which asks every saved tensor for a size hint
+    # (GuardOnDataDependentSymNode). Fake tensors with a shape environment are checked in
+    # test_meta_kernels_give_shapes_without_data, torch.compile in the test after it.
     optests = pytest.importorskip('torch.testing._internal.optests')
+    from torch._subclasses.fake_tensor import DynamicOutputShapeException
+    from torch.fx.experimental.symbolic_shapes import GuardOnDataDependentSymNode
     m, c, f, o, b = to(device, *random_gaussians(20, 3, 16, 16, batch=2))
     args = ([t.requires_grad_() for t in (m, c, f, o)] + [b, 2, 16, 12, blend])
     result = optests.opcheck(OP.rasterize_bev_gaussians_forward.default, args,
                              test_utils=tuple(optests.generate_tests.ALL_TEST_UTILS),
                              raise_exception=False)
     assert set(result) == set(optests.generate_tests.ALL_TEST_UTILS)
-    assert all(v == 'SUCCESS' for v in result.values()), result
+    assert result['test_schema'] == 'SUCCESS', result
+    assert result['test_autograd_registration'] == 'SUCCESS', result
+    for name in ('test_faketensor', 'test_aot_dispatch_static'):
+        assert isinstance(result[name], DynamicOutputShapeException), result
+    assert isinstance(result['test_aot_dispatch_dynamic'], GuardOnDataDependentSymNode), result
 
 
 def test_meta_kernels_give_shapes_without_data():
-    for name in ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward'):
-        assert torch._C._dispatch_has_kernel_for_dispatch_key(f'gaussian_lss::{name}', 'Meta')
+    # The backward's Meta kernel is C++; the forward's abstract implementation is Python's
+    # (gaussianlss_ops._meta: flatten_ids has a data-dependent length E).
+    assert torch._C._dispatch_has_kernel_for_dispatch_key(
+        'gaussian_lss::rasterize_bev_gaussians_backward', 'Meta')
+    m, c, f, o, b = random_gaussians(7, 5, 4, 4, dtype=torch.float32)
+    fake_mode = FakeTensorMode(shape_env=ShapeEnv())
+    with fake_mode:
+        m, c, f, o, b = (fake_mode.from_tensor(t) for t in (m, c, f, o, b))
+        out, final_t, n_contrib, offsets, ids = OP.rasterize_bev_gaussians_forward(
+            m, c, f, o, b, 3, 9, 35, 'sum')
+        assert out.shape == (3, 5, 9, 35) and out.dtype == f.dtype
+        assert final_t.shape == (3, 9, 35) and n_contrib.shape == (3, 9, 35)
+        assert n_contrib.dtype == offsets.dtype == ids.dtype == torch.int32
+        assert offsets.shape == (3, 1, 3)  # (B, ceil(H / 16), ceil(W / 16)): static
+        assert ids.dim() == 1 and isinstance(ids.shape[0], torch.SymInt)  # E: unbacked
+        grads = OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3,
+                                                    9, 35, 'sum', offsets, ids)
+        assert [tuple(g.shape) for g in grads] == [(7, 2), (7, 3), (7, 5), (7,)]
+    # On plain meta tensors (no shape environment) E has no symbol: a placeholder 0.
     m, c, f, o, b = (t.to('meta') for t in random_gaussians(7, 5, 4, 4, dtype=torch.float32))
-    out, final_t, n_contrib, state = OP.rasterize_bev_gaussians_forward(
+    out, final_t, n_contrib, offsets, ids = OP.rasterize_bev_gaussians_forward(
         m, c, f, o, b, 3, 9, 11, 'sum')
-    assert out.device.type == 'meta' and out.shape == (3, 5, 9, 11) and out.dtype == f.dtype
-    assert final_t.shape == (3, 9, 11) and n_contrib.shape == (3, 9, 11)
-    assert n_contrib.dtype == torch.int32
-    assert state.shape == (8,) and state.dtype == torch.int64  # static, whatever the data
+    assert out.device.type == 'meta' and out.shape == (3, 5, 9, 11)
+    assert offsets.shape == (3, 1, 1) and ids.shape == (0,)
     grads = OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
-                                                'sum', state)
+                                                'sum', offsets, ids)
     assert [tuple(g.shape) for g in grads] == [(7, 2), (7, 3), (7, 5), (7,)]
-    # The kernels' own checks and messages (one checker, rasterize_bev_gaussians_checks.h).
+    # The kernels' own checks and messages (rasterize_bev_gaussians_checks.h; the forward's
+    # abstract implementation makes the same ones).
     with pytest.raises(ValueError, match=r'\(Meta\): blend must be "alpha" or "sum"'):
         OP.rasterize_bev_gaussians_forward(m, c, f, o, b, 3, 9, 11, 'max')
     with pytest.raises(TypeError, match=r'\(Meta\): batch_ids must be int64, got torch.int32'):
@@ -120,16 +150,29 @@ def test_meta_kernels_give_shapes_without_data():
     with pytest.raises(ValueError, match=r'\(Meta\): grad_out must have shape \(3, 5, 9, 11\)'):
         OP.rasterize_bev_gaussians_backward(out[:, :2], m, c, f, o, b, final_t, n_contrib, 3, 9,
                                             11, 'sum')
+    with pytest.raises(ValueError, match=r'\(Meta\): tile_offsets must have shape .*\(3, 1, 1\), '
+                                         r'got \(3, 2, 1\)'):
+        OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
+                                            'sum', offsets.new_empty(3, 2, 1), ids)
+    with pytest.raises(ValueError, match=r'given together'):
+        OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
+                                            'sum', offsets)
 
 
-def test_torch_compile_captures_the_op():
-    # aot_eager: Dynamo + AOT autograd through the Meta and Autograd kernels, no code generation.
+def test_torch_compile_runs_the_op_between_graphs():
+    # aot_eager: Dynamo + AOT autograd through the abstract implementation and the Autograd
+    # kernel, no code generation. The forward's flatten_ids has a data-dependent length, so
+    # under Dynamo's default (capture_dynamic_output_shape_ops off) the op is a graph break
+    # ("dynamic shape operator"): it runs eagerly, its autograd graph included, and the code
+    # around it is compiled. Values and gradients are those of eager mode; fullgraph=True is
+    # refused with that reason.
     m, c, f, o, b = random_gaussians(40, 4, 16, 16, dtype=torch.float32)
 
     def loss(m, c, f, o):
         return (rasterize_bev_gaussians(m, c, f, o, b, 1, 16, 16) ** 2).sum()
 
-    compiled = torch.compile(loss, backend='aot_eager', fullgraph=True)
+    torch._dynamo.reset()
+    compiled = torch.compile(loss, backend='aot_eager')
     eager_in = [t.clone().requires_grad_() for t in (m, c, f, o)]
     comp_in = [t.clone().requires_grad_() for t in (m, c, f, o)]
     expected = loss(*eager_in)
@@ -137,6 +180,10 @@ def test_torch_compile_captures_the_op():
     torch.testing.assert_close(got, expected)
     for a, e in zip(torch.autograd.grad(got, comp_in), torch.autograd.grad(expected, eager_in)):
         torch.testing.assert_close(a, e)
+    torch._dynamo.reset()
+    with pytest.raises(torch._dynamo.exc.Unsupported, match='dynamic shape operator'):
+        torch.compile(loss, backend='aot_eager', fullgraph=True)(*comp_in)
+    torch._dynamo.reset()
 
 
 def test_autograd_outputs_and_double_backward_rejected():
@@ -463,13 +510,16 @@ def test_kernel_checks_when_called_directly():
         fwd(m, c, f, o, b, 1, 8, 8, 'max')
     with pytest.raises(ValueError, match=r'means must have shape \(10, 2\).*got \(5, 2\)'):
         fwd(m[:5], c, f, o, b, 1, 8, 8, 'alpha')
-    out, final_t, n_contrib, state = fwd(m, c, f, o, b, 1, 8, 8, 'alpha')
+    out, final_t, n_contrib, *lists = fwd(m, c, f, o, b, 1, 8, 8, 'alpha')
     with pytest.raises(ValueError, match=r'grad_out must have shape \(1, 3, 8, 8\)'):
         OP.rasterize_bev_gaussians_backward(out[:, :2], m, c, f, o, b, final_t, n_contrib, 1, 8,
-                                            8, 'alpha', state)
+                                            8, 'alpha', *lists)
     with pytest.raises(TypeError, match=r'n_contrib must be int32, got torch.int64'):
         OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib.long(), 1, 8,
-                                            8, 'alpha', state)
+                                            8, 'alpha', *lists)
     with pytest.raises(ValueError, match=r'\(CPU\): batch_ids must lie in'):
         OP.rasterize_bev_gaussians_backward(out, m, c, f, o, torch.full((10,), 1), final_t,
-                                            n_contrib, 1, 8, 8, 'alpha', state)
+                                            n_contrib, 1, 8, 8, 'alpha', *lists)
+    with pytest.raises(TypeError, match=r'tile_offsets and flatten_ids must be int32'):
+        OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 1, 8, 8,
+                                            'alpha', lists[0], lists[1].long())

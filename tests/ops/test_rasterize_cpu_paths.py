@@ -178,9 +178,10 @@ def test_band_scheduling_deterministic_across_thread_counts():
 
 
 def test_interleaved_forward_backward_pairs_get_their_own_binning():
-    # The CPU forward hands its preparation (preprocessing + binning) to the backward in the
-    # op's `state` output, which autograd saves with the other outputs. Forward A, forward B,
-    # backward A, backward B must give the gradients of running each pair on its own.
+    # The CPU forward hands its tile lists to the backward in the op's tile_offsets /
+    # flatten_ids outputs, which autograd saves with the other outputs (and the kernels reuse
+    # pooled work buffers). Forward A, forward B, backward A, backward B must give the
+    # gradients of running each pair on its own.
     B, H, W, C = 2, 40, 40, 8
     a_in = elongated_gaussians(150, C, H, W, B, dtype=torch.float32, seed=12)
     b_in = (a_in[0] + torch.tensor([3.0, -2.0]), *a_in[1:])  # same sizes, other binning
@@ -202,30 +203,59 @@ def test_interleaved_forward_backward_pairs_get_their_own_binning():
     assert not torch.equal(alone[0][0], alone[1][0])
 
 
-def test_backward_state_is_used_and_optional():
-    # Raw ops: the backward walks the binning of the state it is given (B's state with A's
-    # inputs of the same sizes gives other gradients: the state is what the backward uses);
-    # without a state, or with one it did not make (a copy), it prepares afresh: the same
-    # bits as with the forward's own state. A state of other sizes is an error.
+def test_backward_walks_the_given_lists_and_bins_again_without():
+    # Raw ops: tile_offsets / flatten_ids are plain tensors with the documented meaning
+    # (ops/csrc/rasterize_bev_gaussians.h), checked here against the preprocessing's own
+    # reach; the backward walks the lists it is given (B's lists with A's inputs of the same
+    # sizes give other gradients) and, without them, bins again: the same bits as with the
+    # forward's own lists (or a copy of them). Lists that could read out of bounds are errors.
     op = torch.ops.gaussian_lss
     B, H, W, C = 2, 40, 40, 8
     m, c, f, o, b = elongated_gaussians(150, C, H, W, B, dtype=torch.float32, seed=12)
     cot = torch.randn(B, C, H, W, generator=torch.Generator().manual_seed(13))
-    _, t, n, state = op.rasterize_bev_gaussians_forward(m, c, f, o, b, B, H, W, 'alpha')
-    assert state.shape == (8,) and state.dtype == torch.int64
+    out, t, n, offsets, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, B, H, W, 'alpha')
+    assert offsets.shape == (B, 3, 3) and offsets.dtype == ids.dtype == torch.int32
+    starts = offsets.flatten().long()
+    ends = torch.cat([starts[1:], starts.new_tensor([ids.numel()])])
+    assert starts[0] == 0 and (ends >= starts).all()
+    assert ((ids >= 0) & (ids < len(m))).all()
+    for tile in range(B * 9):
+        lst = ids[starts[tile]:ends[tile]].long()
+        assert (b[lst] == tile // 9).all()  # a tile's list holds its sample's Gaussians ...
+        assert len(set(lst.tolist())) == len(lst)  # ... once each, in compositing order:
+        assert (o[lst][1:] <= o[lst][:-1]).all()  # by descending opacity
+        # the pixels a Gaussian is composited at lie in tiles whose list holds it
+        ty, tx = (tile % 9) // 3, tile % 3
+        nc = n[tile // 9, 16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16]
+        assert nc.max() <= len(lst)
     moved = m + torch.tensor([3.0, -2.0])
-    _, _, _, state_moved = op.rasterize_bev_gaussians_forward(moved, c, f, o, b, B, H, W, 'alpha')
-    own = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', state)
-    for other in (None, state.clone()):
+    other = op.rasterize_bev_gaussians_forward(moved, c, f, o, b, B, H, W, 'alpha')[3:]
+    own = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
+                                              offsets, ids)
+    for lists in ((), (offsets.clone(), ids.clone()), (None, None)):
         fresh = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
-                                                    other)
+                                                    *lists)
         for a, r in zip(own, fresh):
             assert torch.equal(a, r)
     wrong = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
-                                                state_moved)
+                                                *other)
     assert not torch.equal(wrong[0], own[0])
-    with pytest.raises(ValueError, match=r'state comes from a forward of .*"alpha".*"sum"'):
-        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'sum', state)
+    with pytest.raises(ValueError, match=r'given together'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets)
+    bad_ids = ids.clone()
+    bad_ids[5] = len(m)
+    with pytest.raises(ValueError, match=rf'flatten_ids must lie in \[0, N = 150\), got '
+                                         rf'flatten_ids\[5\] = 150'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets,
+                                            bad_ids)
+    bad_offsets = offsets.clone()
+    bad_offsets[0, 1, 1] = ids.numel() + 1
+    with pytest.raises(ValueError, match=r'tile_offsets must be non-decreasing in \[0, E'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
+                                            bad_offsets, ids)
+    with pytest.raises(ValueError, match=r'tile_offsets must have shape'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
+                                            offsets[:1], ids)
 
 
 _ISA_SCRIPT = r"""
@@ -243,11 +273,11 @@ for dtype, C in ((torch.float32, 1), (torch.float32, 17), (torch.float32, 40),
                  (torch.float32, 96), (torch.float32, 128), (torch.float64, 17)):
     m, c, f, o, b = elongated_gaussians(120, C, 35, 37, 2, dtype=dtype, seed=C)
     for blend in ('alpha', 'sum'):
-        out, t, n, state = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
+        out, t, n, off, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
         cot = torch.randn(out.shape, generator=torch.Generator().manual_seed(3), dtype=dtype)
         grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 2, 35, 37, blend,
-                                                    state)
-        results.append([out, t, n, *grads])
+                                                    off, ids)
+        results.append([out, t, n, off, ids, *grads])
 # Hostile inputs (op_test_utils.hostile_gaussians: extreme and degenerate covariances, means
 # far off the grid, opacities 0 / 1, duplicates): the same bits on every variant too.
 from op_test_utils import hostile_gaussians
@@ -255,11 +285,12 @@ gen = torch.Generator().manual_seed(5)
 for dtype in (torch.float32, torch.float64):
     m, c, f, o, b, _ = hostile_gaussians(gen, 64, 19, 21, 17, dtype)
     for blend in ('alpha', 'sum'):
-        out, t, n, state = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 64, 19, 21, blend)
+        out, t, n, off, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 64, 19, 21,
+                                                                 blend)
         cot = torch.randn(out.shape, generator=gen, dtype=torch.float64).to(dtype)
         grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 64, 19, 21, blend,
-                                                    state)
-        results.append([out, t, n, *grads])
+                                                    off, ids)
+        results.append([out, t, n, off, ids, *grads])
 torch.save(results, sys.argv[1])
 """
 

@@ -175,13 +175,14 @@ def _two_gaussians(dtype):
 def test_backward_op_checks_the_values_too():
     m, c, f, o, b = _two_gaussians(torch.float64)
     op = torch.ops.gaussian_lss
-    out, final_t, n_contrib, state = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 8, 8,
-                                                                        'alpha')
+    out, final_t, n_contrib, offsets, ids = op.rasterize_bev_gaussians_forward(
+        m, c, f, o, b, 2, 8, 8, 'alpha')
     c[1, 2] = math.inf
-    with pytest.raises(ValueError, match=r'backward \(CPU\): covs must be finite, '
-                                         r'got covs\[1\] = \(3, -0.5, inf\)'):
-        op.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 2, 8, 8,
-                                            'alpha', None)
+    for lists in ((), (offsets, ids)):  # binning again, or walking the forward's lists
+        with pytest.raises(ValueError, match=r'backward \(CPU\): covs must be finite, '
+                                             r'got covs\[1\] = \(3, -0.5, inf\)'):
+            op.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 2, 8, 8,
+                                                'alpha', *lists)
 
 
 @pytest.mark.parametrize('blend', ['alpha', 'sum'])
