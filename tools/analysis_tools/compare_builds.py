@@ -44,18 +44,18 @@ _extension = importlib.import_module(_pkg + '._extension')
 _extension.ensure_loaded()
 _fwd, _bwd = (torch.ops.gaussian_lss.rasterize_bev_gaussians_forward,
               torch.ops.gaussian_lss.rasterize_bev_gaussians_backward)
-# Builds before the explicit forward -> backward state return 3 outputs; later ones a 4th,
-# the state, which the backward takes as its last argument.
-_STATE = len(_fwd.default._schema.returns) == 4
+# Builds before the explicit forward -> backward state return 3 outputs; the builds with the
+# opaque state handle a 4th; later ones the tile lists (tile_offsets, flatten_ids) as the 4th
+# and 5th. Whatever follows the first three the backward takes as its last arguments.
 
 
 def fwd(*args):
     res = _fwd(*args)
-    return (res[:3], res[3]) if _STATE else (res, None)
+    return tuple(res[:3]), tuple(res[3:])
 
 
-def bwd(*args, state=None):
-    return _bwd(*args, state) if _STATE else _bwd(*args)
+def bwd(*args, state=()):
+    return _bwd(*args, *state)
 
 
 torch.set_num_threads(1)

@@ -43,8 +43,8 @@ def load_ops() -> None:
 
 
 def forward(means, covs, feats, opac, bids, b, h, w, blend):
-    """(out, final_T, n_contrib); the op's fourth output, the CPU binning state, is unused
-    here (CUDA returns a placeholder and its backward rebuilds its own binning)."""
+    """(out, final_T, n_contrib); the op's tile lists (tile_offsets, flatten_ids) are not
+    used here: without them the backward bins again (the same lists, so the same result)."""
     return torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
         means, covs, feats, opac, bids, b, h, w, blend)[:3]
 
