@@ -1,19 +1,19 @@
 """Abstract (fake-tensor) implementation of ``gaussian_lss::rasterize_bev_gaussians_forward``.
 
-The forward's ``flatten_ids`` output (the tile lists, see
-:func:`gaussianlss_ops.rasterize_bev_gaussians_with_state`) has a data-dependent length E. A
-C++ Meta kernel cannot create such a size in torch 2.1, so, as torchvision does for its ops'
+The forward's ``flatten_ids`` and ``row_spans`` outputs (the tile lists and the CPU kernel's row
+spans, see :func:`gaussianlss_ops.rasterize_bev_gaussians_with_state`) have data-dependent
+lengths (E, and 3 N + 2 R). A C++ Meta kernel cannot create such sizes in torch 2.1, so, as torchvision does for its ops'
 meta kernels, the abstract implementation is registered from Python
-(``torch._custom_ops.impl_abstract``): under a fake mode with a shape environment E is a new
-unbacked SymInt (``ctx.create_unbacked_symint()``); every other output has a static shape.
+(``torch._custom_ops.impl_abstract``): under a fake mode with a shape environment each is a
+new unbacked SymInt (``ctx.create_unbacked_symint()``); every other output has a static shape.
 The backward's Meta kernel stays in C++ (``ops/csrc/meta/``): its shapes do not depend on data.
 
 The argument checks are those of ``ops/csrc/rasterize_bev_gaussians_checks.h`` (the shapes,
 dtypes, devices and sizes, with the same messages and error types), so a call that fails on a
 device fails the same way while tracing. On plain ``meta`` tensors (no fake mode, no shape
-environment: e.g. a model run on the meta device for its output shapes) E cannot be a symbol,
-and ``flatten_ids`` gets the placeholder length 0: meta tensors hold no data, and its one
-consumer, the backward op, accepts a list of any length.
+environment: e.g. a model run on the meta device for its output shapes) they cannot be
+symbols, and both get the placeholder length 0: meta tensors hold no data, and their one
+consumer, the backward op, accepts any length.
 
 A fake mode without a shape environment, or one that does not allow dynamic output shapes
 (Dynamo's default, ``torch._dynamo.config.capture_dynamic_output_shape_ops = False``), gets
@@ -87,11 +87,12 @@ def _forward_abstract(means: Tensor, covs: Tensor, features: Tensor, opacities: 
     # E >= 2 is torch 2.1's rule for unbacked sizes (an E of 0 or 1 at run time is harmless:
     # the graph only hands flatten_ids on to the backward op, it never branches on E).
     num_pairs = ctx.create_unbacked_symint() if ctx is not None else 0
+    num_rows = ctx.create_unbacked_symint() if ctx is not None else 0  # 3 N + 2 R (CPU), 0
     int32 = dict(dtype=torch.int32, device=features.device)
     return (features.new_empty((b, features.shape[1], h, w)), features.new_empty((b, h, w)),
             torch.empty((b, h, w), **int32),
             torch.empty((b, (h + TILE - 1) // TILE, (w + TILE - 1) // TILE), **int32),
-            torch.empty((num_pairs,), **int32))
+            torch.empty((num_pairs,), **int32), torch.empty((num_rows,), **int32))
 
 
 def register_abstract_forward() -> None:

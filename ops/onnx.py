@@ -41,8 +41,8 @@ a node whose attributes differ.
   the batch size as the node's sixth input, so the batch axis stays dynamic.
 
 The node has one output, the BEV image: the torch op's other outputs (``final_T``,
-``n_contrib``, ``tile_offsets``, ``flatten_ids``: what its backward needs) are not exported, and
-a graph that uses them does not export.
+``n_contrib``, ``tile_offsets``, ``flatten_ids``, ``row_spans``: what its backward needs) are not
+exported, and a graph that uses them does not export.
 
 **ONNX Runtime.** :func:`custom_ops_library` is the path of the custom-op library built from
 ``ops/csrc/onnxruntime/`` (``gaussianlss_ops/_onnxruntime*.so``), to pass to
@@ -124,7 +124,7 @@ def _op_symbolic(g, means, covs, features, opacities, batch_ids, batch_size, hei
         ints.append(sh._parse_arg(v, 'i'))
     out = _emit(g, means, covs, features, opacities, batch_ids, None, *ints,
                 sh._parse_arg(blend, 's'))
-    return out, None, None, None, None
+    return out, None, None, None, None, None
 
 
 def register_symbolic(opset: int = 17) -> None:

@@ -50,7 +50,8 @@ def rasterize_bev_gaussians_with_state(
         there (0 when none was).
 
     The op itself (``torch.ops.gaussian_lss.rasterize_bev_gaussians_forward``) returns two
-    more outputs, its tile binning, which autograd saves and hands to the backward op (as
+    more outputs, its tile binning (and the CPU kernel's row spans), which autograd saves and
+    hands to the backward op (as
     gsplat hands on ``isect_offsets`` / ``flatten_ids``); both backends produce them with
     this meaning:
 
@@ -63,11 +64,17 @@ def rasterize_bev_gaussians_with_state(
       (by descending opacity, ties lower index first, for ``"alpha"``; by index for
       ``"sum"``). E depends on the data, and on the backend: the CPU kernel lists only the
       tiles that a Gaussian's 1/255 cut reaches, the CUDA kernels every tile of its
-      footprint's bounding box (so ``n_contrib`` positions differ between backends too).
+      footprint's bounding box (so ``n_contrib`` positions differ between backends too);
+    * ``row_spans`` (3 N + 2 R,) int32: the CPU kernel's candidate pixels, so that its
+      backward need not redo the per-Gaussian preprocessing: ``row_spans[3 i:3 i + 3]`` is
+      ``(r0, r1, s)`` for Gaussian ``i``, the first and last pixel row where its 1/255 cut can
+      pass (``r0 > r1``: it reaches no pixel) and the index of row ``r0``'s span; row ``r``'s
+      span is the pair at ``3 N + 2 (s + r - r0)``, the first and last column that can pass
+      there. The CUDA kernels test the footprint per pixel and return it empty.
 
     ``rasterize_bev_gaussians_backward`` takes them as its optional last arguments
-    ``tile_offsets`` / ``flatten_ids``; without them it bins again from the inputs (the same
-    lists, so the same gradients).
+    ``tile_offsets`` / ``flatten_ids`` / ``row_spans``; without them it bins again from the
+    inputs (the same lists, so the same gradients).
     """
     _check_arguments(means, covs, features, opacities, batch_ids, batch_size, height, width,
                      blend)
@@ -77,7 +84,7 @@ def rasterize_bev_gaussians_with_state(
         from .onnx import export_forward
         return export_forward(means, covs, features, opacities, batch_ids, batch_size, height,
                               width, blend)
-    # The op's tile_offsets / flatten_ids (the tile lists, for the backward) stay with autograd.
+    # The op's tile lists and row spans (for the backward) stay with autograd.
     return torch.ops.gaussian_lss.rasterize_bev_gaussians_forward(
         means, covs, features, opacities, batch_ids, batch_size, height, width, blend)[:3]
 

@@ -39,12 +39,12 @@ BackwardResult rasterize_bev_gaussians_backward(
     const at::Tensor& features, const at::Tensor& opacities, const at::Tensor& batch_ids,
     const at::Tensor& final_T, const at::Tensor& n_contrib, int64_t batch_size, int64_t height,
     int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets,
-    const c10::optional<at::Tensor>& flatten_ids) {
+    const c10::optional<at::Tensor>& flatten_ids, const c10::optional<at::Tensor>& row_spans) {
   static auto op = c10::Dispatcher::singleton()
                        .findSchemaOrThrow("gaussian_lss::rasterize_bev_gaussians_backward", "")
                        .typed<decltype(rasterize_bev_gaussians_backward)>();
   return op.call(grad_out, means, covs, features, opacities, batch_ids, final_T, n_contrib,
-                 batch_size, height, width, blend, tile_offsets, flatten_ids);
+                 batch_size, height, width, blend, tile_offsets, flatten_ids, row_spans);
 }
 
 }  // namespace gaussian_lss

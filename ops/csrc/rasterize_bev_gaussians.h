@@ -33,29 +33,41 @@ namespace gaussian_lss {
 //   flatten_ids  (E,) int32: the tiles' lists one after the other, each the indices (into
 //                the N input Gaussians) of the Gaussians that may reach a pixel of the tile,
 //                in the traversal order (sample's Gaussians by descending opacity, ties lower
-//                index first, for "alpha"; by index for "sum"). E depends on the data.
-// (as gsplat's isect_offsets / flatten_ids). Which Gaussians a list holds is the backend's
+//                index first, for "alpha"; by index for "sum"). E depends on the data
+//                (tile_offsets / flatten_ids are gsplat's isect_offsets / flatten_ids);
+//   row_spans    (3 N + 2 R,) int32: the CPU kernel's candidate pixels per Gaussian, so that
+//                its backward need not redo the per-Gaussian preprocessing: elements
+//                3 i .. 3 i + 2 are (r0, r1, s) for Gaussian i, the first and last pixel row
+//                where its 1/255 cut can pass (r0 > r1: it reaches no pixel) and the index
+//                of row r0's span; row r's span is the pair at 3 N + 2 (s + r - r0), the
+//                first and last column that can pass on that row (first > last: none). R
+//                depends on the data. The CUDA kernels test the footprint per pixel and
+//                return it empty.
+// Which Gaussians a list holds is the backend's
 // binning: the CPU kernel drops those whose 1/255 cut misses the tile, the CUDA kernels keep
 // every tile of the footprint's bounding rectangle; so E, the lists and the positions in
 // n_contrib differ between backends, but each backend's backward walks whatever lists it is
 // given. The backward's tile_offsets / flatten_ids are optional (both or neither): without
 // them the backend bins again from the inputs, the same lists as its forward, so the same
 // gradients; with them, they must be a forward's on the same inputs (the kernels check
-// only what memory safety needs: shapes, dtypes, offsets monotone in [0, E], ids in [0, N)).
+// only what memory safety needs: shapes, dtypes, offsets monotone in [0, E], ids in [0, N),
+// row boxes and spans inside the grid and the tensor). row_spans is optional too: the CPU
+// backward uses a non-empty one with the lists, and recomputes it otherwise.
 constexpr const char* kForwardSchema =
     "rasterize_bev_gaussians_forward(Tensor means, Tensor covs, Tensor features, "
     "Tensor opacities, Tensor batch_ids, int batch_size, int height, int width, "
     "str blend) -> (Tensor out, Tensor final_T, Tensor n_contrib, Tensor tile_offsets, "
-    "Tensor flatten_ids)";
+    "Tensor flatten_ids, Tensor row_spans)";
 constexpr const char* kBackwardSchema =
     "rasterize_bev_gaussians_backward(Tensor grad_out, Tensor means, Tensor covs, "
     "Tensor features, Tensor opacities, Tensor batch_ids, Tensor final_T, "
     "Tensor n_contrib, int batch_size, int height, int width, str blend, "
-    "Tensor? tile_offsets=None, Tensor? flatten_ids=None) "
+    "Tensor? tile_offsets=None, Tensor? flatten_ids=None, Tensor? row_spans=None) "
     "-> (Tensor grad_means, Tensor grad_covs, Tensor grad_features, Tensor grad_opacities)";
 
-// (out, final_T, n_contrib, tile_offsets, flatten_ids): see kForwardSchema.
-using ForwardResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
+// (out, final_T, n_contrib, tile_offsets, flatten_ids, row_spans): see kForwardSchema.
+using ForwardResult =
+    std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
 // (grad_means, grad_covs, grad_features, grad_opacities).
 using BackwardResult = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor>;
 
@@ -71,6 +83,6 @@ BackwardResult rasterize_bev_gaussians_backward(
     const at::Tensor& features, const at::Tensor& opacities, const at::Tensor& batch_ids,
     const at::Tensor& final_T, const at::Tensor& n_contrib, int64_t batch_size, int64_t height,
     int64_t width, c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets,
-    const c10::optional<at::Tensor>& flatten_ids);
+    const c10::optional<at::Tensor>& flatten_ids, const c10::optional<at::Tensor>& row_spans);
 
 }  // namespace gaussian_lss

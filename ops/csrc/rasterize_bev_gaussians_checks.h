@@ -154,12 +154,15 @@ inline void check_backward_state(const char* op, const at::Tensor& grad_out,
                       " must be on the device of the inputs (", device, "), got ", t->device());
 }
 
-// The backward's optional binning (tile_offsets, flatten_ids; rasterize_bev_gaussians.h):
-// both or neither, int32, tile_offsets of shape (B, ceil(H / kBinTile), ceil(W / kBinTile)),
-// flatten_ids 1-D, on the device of the inputs. Returns whether they were given. Their values
-// (offsets monotone in [0, E], ids in [0, N)) are the backend's to check where it reads them.
+// The backward's optional binning (tile_offsets, flatten_ids, row_spans;
+// rasterize_bev_gaussians.h): tile_offsets and flatten_ids both or neither, all int32,
+// tile_offsets of shape (B, ceil(H / kBinTile), ceil(W / kBinTile)), flatten_ids and row_spans
+// 1-D, on the device of the inputs. Returns whether the lists were given. Their values
+// (offsets monotone in [0, E], ids in [0, N), the row boxes) are the backend's to check where
+// it reads them.
 inline bool check_binning(const char* op, const c10::optional<at::Tensor>& tile_offsets,
                           const c10::optional<at::Tensor>& flatten_ids,
+                          const c10::optional<at::Tensor>& row_spans,
                           const at::Tensor& features, int64_t B, int64_t H, int64_t W) {
   using checks_detail::dtype_name;
   using checks_detail::shape_str;
@@ -169,6 +172,16 @@ inline bool check_binning(const char* op, const c10::optional<at::Tensor>& tile_
                     ": tile_offsets and flatten_ids must be given together (a forward's "
                     "binning) or not at all, got only ",
                     has_offsets ? "tile_offsets" : "flatten_ids");
+  if (row_spans.has_value() && row_spans->defined()) {
+    const at::Tensor& rows = *row_spans;
+    TORCH_CHECK_VALUE(rows.dim() == 1, op, ": row_spans must be 1-D, got shape ",
+                      shape_str(rows));
+    TORCH_CHECK_TYPE(rows.scalar_type() == at::kInt, op, ": row_spans must be int32, got ",
+                     dtype_name(rows.scalar_type()));
+    TORCH_CHECK_VALUE(rows.device() == features.device(), op,
+                      ": row_spans must be on the device of the inputs (", features.device(),
+                      "), got ", rows.device());
+  }
   if (!has_offsets) return false;
   const at::Tensor& off = *tile_offsets;
   const at::Tensor& ids = *flatten_ids;

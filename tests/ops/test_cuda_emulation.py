@@ -57,16 +57,18 @@ def forward_both(ops, inputs, batch, height, width, blend):
 
 
 def backward_both(ops, inputs, emu, cpu, cot, batch, height, width, blend):
-    # Each backward walks its own forward's tile lists (tile_offsets, flatten_ids); the
-    # emulated one also bins again without them, which must give the same bits.
+    # Each backward walks its own forward's tile lists (tile_offsets, flatten_ids; row_spans is
+    # the CPU kernel's, empty on CUDA); the emulated one also bins again without them, which
+    # must give the same bits.
+    assert emu[5].shape == (0,) and emu[5].dtype == torch.int32
     ge = ops.rasterize_bev_gaussians_backward(cot, *inputs, emu[1], emu[2], batch, height, width,
-                                              blend, emu[3], emu[4])
+                                              blend, emu[3], emu[4], emu[5])
     rebinned = ops.rasterize_bev_gaussians_backward(cot, *inputs, emu[1], emu[2], batch, height,
                                                     width, blend)
     for g, r in zip(ge, rebinned):
         assert torch.equal(g, r)
     gc = CPU.rasterize_bev_gaussians_backward(cot, *inputs, cpu[1], cpu[2], batch, height, width,
-                                              blend, cpu[3], cpu[4])
+                                              blend, cpu[3], cpu[4], cpu[5])
     return ge, gc
 
 
@@ -169,7 +171,7 @@ def test_emulated_cuda_empty_samples_and_no_gaussians(emulated):
     assert not emu[2][1].any()
     for blend in ('alpha', 'sum'):
         empty = random_gaussians(0, 3, 8, 8, dtype=torch.float32, seed=0)
-        out, final_t, n_contrib, off, ids = emulated.rasterize_bev_gaussians_forward(
+        out, final_t, n_contrib, off, ids, _ = emulated.rasterize_bev_gaussians_forward(
             *empty, 2, 8, 8, blend)
         assert out.shape == (2, 3, 8, 8) and not out.any() and not n_contrib.any()
         assert torch.equal(final_t, torch.ones(2, 8, 8))
@@ -398,8 +400,8 @@ def test_emulated_cuda_value_contract_errors_match_the_cpu_kernel(emulated):
         emulated.rasterize_bev_gaussians_forward(*inputs, 2, 8, 8, 'sum')
     # The backward rebuilds its binning from the inputs, so it checks them too.
     good = [t.clone() for t in base]
-    out, final_t, n_contrib, _, _ = emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8,
-                                                                             'alpha')
+    out, final_t, n_contrib = emulated.rasterize_bev_gaussians_forward(*good, 2, 8, 8,
+                                                                       'alpha')[:3]
     good[3][0] = 1.0 + 1e-6
     with pytest.raises(ValueError, match=r'backward \(CUDA emulation\): opacities must lie in'):
         emulated.rasterize_bev_gaussians_backward(torch.ones_like(out), *good, final_t,

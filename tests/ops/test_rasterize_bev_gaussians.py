@@ -72,8 +72,9 @@ def test_schema_and_registration():
         'means', 'covs', 'features', 'opacities', 'batch_ids', 'batch_size', 'height', 'width',
         'blend']
     assert [r.name for r in fwd.returns] == [
-        'out', 'final_T', 'n_contrib', 'tile_offsets', 'flatten_ids']
-    assert [a.name for a in bwd.arguments][-3:] == ['blend', 'tile_offsets', 'flatten_ids']
+        'out', 'final_T', 'n_contrib', 'tile_offsets', 'flatten_ids', 'row_spans']
+    assert [a.name for a in bwd.arguments][-4:] == [
+        'blend', 'tile_offsets', 'flatten_ids', 'row_spans']
     assert [r.name for r in bwd.returns] == [
         'grad_means', 'grad_covs', 'grad_features', 'grad_opacities']
     for name in ('rasterize_bev_gaussians_forward', 'rasterize_bev_gaussians_backward'):
@@ -120,24 +121,25 @@ def test_meta_kernels_give_shapes_without_data():
     fake_mode = FakeTensorMode(shape_env=ShapeEnv())
     with fake_mode:
         m, c, f, o, b = (fake_mode.from_tensor(t) for t in (m, c, f, o, b))
-        out, final_t, n_contrib, offsets, ids = OP.rasterize_bev_gaussians_forward(
+        out, final_t, n_contrib, offsets, ids, rows = OP.rasterize_bev_gaussians_forward(
             m, c, f, o, b, 3, 9, 35, 'sum')
         assert out.shape == (3, 5, 9, 35) and out.dtype == f.dtype
         assert final_t.shape == (3, 9, 35) and n_contrib.shape == (3, 9, 35)
-        assert n_contrib.dtype == offsets.dtype == ids.dtype == torch.int32
+        assert n_contrib.dtype == offsets.dtype == ids.dtype == rows.dtype == torch.int32
         assert offsets.shape == (3, 1, 3)  # (B, ceil(H / 16), ceil(W / 16)): static
-        assert ids.dim() == 1 and isinstance(ids.shape[0], torch.SymInt)  # E: unbacked
+        for t in (ids, rows):  # E and 3 N + 2 R: unbacked
+            assert t.dim() == 1 and isinstance(t.shape[0], torch.SymInt)
         grads = OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3,
-                                                    9, 35, 'sum', offsets, ids)
+                                                    9, 35, 'sum', offsets, ids, rows)
         assert [tuple(g.shape) for g in grads] == [(7, 2), (7, 3), (7, 5), (7,)]
     # On plain meta tensors (no shape environment) E has no symbol: a placeholder 0.
     m, c, f, o, b = (t.to('meta') for t in random_gaussians(7, 5, 4, 4, dtype=torch.float32))
-    out, final_t, n_contrib, offsets, ids = OP.rasterize_bev_gaussians_forward(
+    out, final_t, n_contrib, offsets, ids, rows = OP.rasterize_bev_gaussians_forward(
         m, c, f, o, b, 3, 9, 11, 'sum')
     assert out.device.type == 'meta' and out.shape == (3, 5, 9, 11)
-    assert offsets.shape == (3, 1, 1) and ids.shape == (0,)
+    assert offsets.shape == (3, 1, 1) and ids.shape == (0,) and rows.shape == (0,)
     grads = OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
-                                                'sum', offsets, ids)
+                                                'sum', offsets, ids, rows)
     assert [tuple(g.shape) for g in grads] == [(7, 2), (7, 3), (7, 5), (7,)]
     # The kernels' own checks and messages (rasterize_bev_gaussians_checks.h; the forward's
     # abstract implementation makes the same ones).
@@ -157,6 +159,9 @@ def test_meta_kernels_give_shapes_without_data():
     with pytest.raises(ValueError, match=r'given together'):
         OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
                                             'sum', offsets)
+    with pytest.raises(TypeError, match=r'\(Meta\): row_spans must be int32, got torch.int64'):
+        OP.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 3, 9, 11,
+                                            'sum', offsets, ids, rows.long())
 
 
 def test_torch_compile_runs_the_op_between_graphs():

@@ -204,37 +204,51 @@ def test_interleaved_forward_backward_pairs_get_their_own_binning():
 
 
 def test_backward_walks_the_given_lists_and_bins_again_without():
-    # Raw ops: tile_offsets / flatten_ids are plain tensors with the documented meaning
-    # (ops/csrc/rasterize_bev_gaussians.h), checked here against the preprocessing's own
-    # reach; the backward walks the lists it is given (B's lists with A's inputs of the same
-    # sizes give other gradients) and, without them, bins again: the same bits as with the
-    # forward's own lists (or a copy of them). Lists that could read out of bounds are errors.
+    # Raw ops: tile_offsets / flatten_ids / row_spans are plain tensors with the documented
+    # meaning (ops/csrc/rasterize_bev_gaussians.h), checked here; the backward walks the lists
+    # it is given (B's lists with A's inputs of the same sizes give other gradients) and,
+    # without them (or without the row spans), prepares again: the same bits as with the
+    # forward's own tensors (or copies of them). Tensors that could make the walk read out of
+    # bounds are errors.
     op = torch.ops.gaussian_lss
     B, H, W, C = 2, 40, 40, 8
-    m, c, f, o, b = elongated_gaussians(150, C, H, W, B, dtype=torch.float32, seed=12)
+    N = 150
+    m, c, f, o, b = elongated_gaussians(N, C, H, W, B, dtype=torch.float32, seed=12)
     cot = torch.randn(B, C, H, W, generator=torch.Generator().manual_seed(13))
-    out, t, n, offsets, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, B, H, W, 'alpha')
-    assert offsets.shape == (B, 3, 3) and offsets.dtype == ids.dtype == torch.int32
+    out, t, n, offsets, ids, rows = op.rasterize_bev_gaussians_forward(m, c, f, o, b, B, H, W,
+                                                                       'alpha')
+    assert offsets.shape == (B, 3, 3)
+    assert offsets.dtype == ids.dtype == rows.dtype == torch.int32 and ids.dim() == rows.dim() == 1
     starts = offsets.flatten().long()
     ends = torch.cat([starts[1:], starts.new_tensor([ids.numel()])])
     assert starts[0] == 0 and (ends >= starts).all()
-    assert ((ids >= 0) & (ids < len(m))).all()
+    assert ((ids >= 0) & (ids < N)).all()
+    header = rows[:3 * N].view(N, 3).long()
+    spans = rows[3 * N:].view(-1, 2).long()
+    reaches = header[:, 0] <= header[:, 1]
     for tile in range(B * 9):
         lst = ids[starts[tile]:ends[tile]].long()
         assert (b[lst] == tile // 9).all()  # a tile's list holds its sample's Gaussians ...
         assert len(set(lst.tolist())) == len(lst)  # ... once each, in compositing order:
         assert (o[lst][1:] <= o[lst][:-1]).all()  # by descending opacity
-        # the pixels a Gaussian is composited at lie in tiles whose list holds it
+        assert reaches[lst].all()
         ty, tx = (tile % 9) // 3, tile % 3
-        nc = n[tile // 9, 16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16]
-        assert nc.max() <= len(lst)
+        assert n[tile // 9, 16 * ty:16 * ty + 16, 16 * tx:16 * tx + 16].max() <= len(lst)
+        for g in lst.tolist():  # each listed Gaussian has a candidate pixel in the tile
+            r0, r1, s = header[g].tolist()
+            rr = torch.arange(max(r0, 16 * ty), min(r1, 16 * ty + 15) + 1)
+            lo, hi = spans[s + rr - r0].unbind(1)
+            assert ((lo <= hi) & (hi >= 16 * tx) & (lo <= 16 * tx + 15)).any()
+    r0, r1, s = header[reaches].unbind(1)
+    assert (r0 >= 0).all() and (r1 < H).all() and (s + r1 - r0 < len(spans)).all()
     moved = m + torch.tensor([3.0, -2.0])
     other = op.rasterize_bev_gaussians_forward(moved, c, f, o, b, B, H, W, 'alpha')[3:]
     own = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
-                                              offsets, ids)
-    for lists in ((), (offsets.clone(), ids.clone()), (None, None)):
+                                              offsets, ids, rows)
+    for given in ((), (offsets, ids), (offsets.clone(), ids.clone(), rows.clone()),
+                  (None, None, None), (offsets, ids, rows[:0])):
         fresh = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
-                                                    *lists)
+                                                    *given)
         for a, r in zip(own, fresh):
             assert torch.equal(a, r)
     wrong = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
@@ -243,9 +257,9 @@ def test_backward_walks_the_given_lists_and_bins_again_without():
     with pytest.raises(ValueError, match=r'given together'):
         op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets)
     bad_ids = ids.clone()
-    bad_ids[5] = len(m)
-    with pytest.raises(ValueError, match=rf'flatten_ids must lie in \[0, N = 150\), got '
-                                         rf'flatten_ids\[5\] = 150'):
+    bad_ids[5] = N
+    with pytest.raises(ValueError, match=r'flatten_ids must lie in \[0, N = 150\), got '
+                                         r'flatten_ids\[5\] = 150'):
         op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets,
                                             bad_ids)
     bad_offsets = offsets.clone()
@@ -256,6 +270,15 @@ def test_backward_walks_the_given_lists_and_bins_again_without():
     with pytest.raises(ValueError, match=r'tile_offsets must have shape'):
         op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha',
                                             offsets[:1], ids)
+    g = int(reaches.nonzero()[0])
+    bad_rows = rows.clone()
+    bad_rows[3 * g + 2] = len(spans)
+    with pytest.raises(ValueError, match=rf'row_spans of Gaussian {g} .* do not fit'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets,
+                                            ids, bad_rows)
+    with pytest.raises(ValueError, match=r'row_spans must hold 3 N \+ 2 R int32'):
+        op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, B, H, W, 'alpha', offsets,
+                                            ids, rows[:3 * N - 1])
 
 
 _ISA_SCRIPT = r"""
@@ -273,11 +296,11 @@ for dtype, C in ((torch.float32, 1), (torch.float32, 17), (torch.float32, 40),
                  (torch.float32, 96), (torch.float32, 128), (torch.float64, 17)):
     m, c, f, o, b = elongated_gaussians(120, C, 35, 37, 2, dtype=dtype, seed=C)
     for blend in ('alpha', 'sum'):
-        out, t, n, off, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
+        out, t, n, *lists = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 2, 35, 37, blend)
         cot = torch.randn(out.shape, generator=torch.Generator().manual_seed(3), dtype=dtype)
         grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 2, 35, 37, blend,
-                                                    off, ids)
-        results.append([out, t, n, off, ids, *grads])
+                                                    *lists)
+        results.append([out, t, n, *lists, *grads])
 # Hostile inputs (op_test_utils.hostile_gaussians: extreme and degenerate covariances, means
 # far off the grid, opacities 0 / 1, duplicates): the same bits on every variant too.
 from op_test_utils import hostile_gaussians
@@ -285,12 +308,12 @@ gen = torch.Generator().manual_seed(5)
 for dtype in (torch.float32, torch.float64):
     m, c, f, o, b, _ = hostile_gaussians(gen, 64, 19, 21, 17, dtype)
     for blend in ('alpha', 'sum'):
-        out, t, n, off, ids = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 64, 19, 21,
-                                                                 blend)
+        out, t, n, *lists = op.rasterize_bev_gaussians_forward(m, c, f, o, b, 64, 19, 21,
+                                                               blend)
         cot = torch.randn(out.shape, generator=gen, dtype=torch.float64).to(dtype)
         grads = op.rasterize_bev_gaussians_backward(cot, m, c, f, o, b, t, n, 64, 19, 21, blend,
-                                                    off, ids)
-        results.append([out, t, n, off, ids, *grads])
+                                                    *lists)
+        results.append([out, t, n, *lists, *grads])
 torch.save(results, sys.argv[1])
 """
 

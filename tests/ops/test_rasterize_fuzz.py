@@ -175,10 +175,11 @@ def _two_gaussians(dtype):
 def test_backward_op_checks_the_values_too():
     m, c, f, o, b = _two_gaussians(torch.float64)
     op = torch.ops.gaussian_lss
-    out, final_t, n_contrib, offsets, ids = op.rasterize_bev_gaussians_forward(
+    out, final_t, n_contrib, offsets, ids, rows = op.rasterize_bev_gaussians_forward(
         m, c, f, o, b, 2, 8, 8, 'alpha')
     c[1, 2] = math.inf
-    for lists in ((), (offsets, ids)):  # binning again, or walking the forward's lists
+    # Preparing again, or walking the forward's lists (with or without its row spans).
+    for lists in ((), (offsets, ids), (offsets, ids, rows)):
         with pytest.raises(ValueError, match=r'backward \(CPU\): covs must be finite, '
                                              r'got covs\[1\] = \(3, -0.5, inf\)'):
             op.rasterize_bev_gaussians_backward(out, m, c, f, o, b, final_t, n_contrib, 2, 8, 8,

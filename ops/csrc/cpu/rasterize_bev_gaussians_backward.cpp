@@ -6,10 +6,10 @@
 // (T_i = T_{i+1} / (1 - a_i)) keeping the scalar s = S_i . grad_out per pixel, so each
 // contribution costs one C-long dot product and one C-long axpy. Gradients go to a private
 // slot per (tile, Gaussian) entry and are reduced per Gaussian in entry order: no atomics, no
-// races, and the same bits whatever the thread count. The tile lists are the forward's
-// (its tile_offsets / flatten_ids outputs, handed back as arguments), or binned afresh when
-// they are not given (the same lists: the binning is a pure function of the inputs); the
-// per-Gaussian preprocessing and row spans are always recomputed from the inputs.
+// races, and the same bits whatever the thread count. The tile lists and row spans are the
+// forward's (its tile_offsets / flatten_ids / row_spans outputs, handed back as arguments),
+// or computed afresh when they are not given (the same ones: the preparation is a pure
+// function of the inputs).
 //
 // The band function is compiled for AVX-512, AVX2 and baseline x86-64 and chosen at run time.
 #include <ATen/ATen.h>
@@ -167,7 +167,7 @@ GLSS_INLINE void backward_tile_walk(const BwdCtx<scalar_t>& ctx, int64_t tile, i
   const int64_t C = ctx.C, H = ctx.H, W = ctx.W;
   const TileGeom g = tile_geom(bn, tile, H, W);
   const int64_t lb = bn.tile_begin[tile];
-  const int32_t* spans = bn.row_spans.data();
+  const int32_t* spans = bn.spans;
   const scalar_t kMax = static_cast<scalar_t>(kMaxAlpha);
   const scalar_t kMin = static_cast<scalar_t>(kMinAlpha);
   const scalar_t half = static_cast<scalar_t>(0.5);
@@ -390,15 +390,19 @@ BackwardResult backward_cpu(const at::Tensor& grad_out, const at::Tensor& means_
                             int64_t batch_size, int64_t height, int64_t width,
                             c10::string_view blend,
                             const c10::optional<at::Tensor>& tile_offsets_in,
-                            const c10::optional<at::Tensor>& flatten_ids_in) {
+                            const c10::optional<at::Tensor>& flatten_ids_in,
+                            const c10::optional<at::Tensor>& row_spans_in) {
   GLSS_PROF_T(t_all);
   const bool alpha = parse_blend(blend, kBackwardOp);
   check_inputs(kBackwardOp, means_in, covs_in, features_in, opacities_in, batch_ids_in,
                batch_size, height, width);
   check_backward_state(kBackwardOp, grad_out, final_T_in, n_contrib_in, features_in, batch_size,
                        height, width);
-  const bool given = check_binning(kBackwardOp, tile_offsets_in, flatten_ids_in, features_in,
-                                   batch_size, height, width);
+  const bool given = check_binning(kBackwardOp, tile_offsets_in, flatten_ids_in, row_spans_in,
+                                   features_in, batch_size, height, width);
+  // The forward's row spans are used with its lists (an empty one, e.g. CUDA's: recomputed).
+  const bool given_rows = given && row_spans_in.has_value() && row_spans_in->defined() &&
+                          row_spans_in->numel() > 0;
   const int64_t N = features_in.size(0), C = features_in.size(1);
   const auto means = means_in.contiguous(), covs = covs_in.contiguous();
   const auto features = features_in.contiguous(), opacities = opacities_in.contiguous();
@@ -407,6 +411,7 @@ BackwardResult backward_cpu(const at::Tensor& grad_out, const at::Tensor& means_
   const auto n_contrib = n_contrib_in.contiguous();
   const auto tile_offsets = given ? tile_offsets_in->contiguous() : at::Tensor();
   const auto flatten_ids = given ? flatten_ids_in->contiguous() : at::Tensor();
+  const auto row_spans = given_rows ? row_spans_in->contiguous() : at::Tensor();
   const auto fopts = features.options();
   auto grad_means = at::empty({N, 2}, fopts);
   auto grad_covs = at::empty({N, 3}, fopts);
@@ -423,9 +428,13 @@ BackwardResult backward_cpu(const at::Tensor& grad_out, const at::Tensor& means_
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_backward_cpu", [&] {
     Workspace<scalar_t> prep;
     Binning& bn = prep->bn;
-    if (given) {  // the forward's lists; the splats and row spans from the inputs
-      prepare_splats<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width,
-                               *prep);
+    if (given) {  // the forward's lists, and its row spans (or those from the inputs)
+      if (given_rows)
+        prepare_from_rows<scalar_t>(kBackwardOp, means, covs, opacities, batch_ids, batch_size,
+                                    height, width, row_spans, *prep);
+      else
+        prepare_splats<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width,
+                                 *prep);
       use_lists(tile_offsets, flatten_ids, N, bn);
     } else {  // bins afresh: the forward's lists again
       prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,

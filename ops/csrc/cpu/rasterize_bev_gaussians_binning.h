@@ -55,7 +55,7 @@ struct Splat {
   double slope, h0, h1;
   int32_t c0, c1, r0, r1;  // inclusive pixel box: exact footprint ∩ cut-ellipse box ∩ grid
   int32_t batch;
-  int32_t span_off;  // Binning::row_spans[span_off + (r - r0)] is row r's column span
+  int32_t span_off;  // Binning::spans[2 (span_off + (r - r0)) + {0, 1}] is row r's column span
 };
 
 // Columns (or rows) whose centre p = i + 0.5 satisfies |p - m| <= rad exactly as the kernels
@@ -102,6 +102,20 @@ GLSS_HOT_INLINE void clip_by_interval(double m, double xlo, double xhi, int32_t&
   if (b < hi) hi = static_cast<int32_t>(std::max<int64_t>(b, static_cast<int64_t>(lo) - 1));
 }
 
+// The conic (inverse covariance) of a Gaussian, in scalar_t and in double: what the tile
+// loops evaluate. preprocess() and the backward's prepare_from_rows() both use it (the same
+// bits).
+template <typename scalar_t>
+GLSS_HOT_INLINE void set_conic(Splat<scalar_t>& s, scalar_t sxx, scalar_t sxy, scalar_t syy,
+                               scalar_t det) {
+  s.A = syy / det;
+  s.B = -sxy / det;
+  s.Cc = sxx / det;
+  s.dA = s.A;
+  s.dB = s.B;
+  s.dC = s.Cc;
+}
+
 // Preprocesses Gaussian i. Returns false when it can contribute nowhere (covariance not
 // positive definite in scalar_t, opacity 0, footprint off the grid). The inputs have passed
 // check_gaussian_values (finite means and covs, opacity in [0, 1]).
@@ -120,9 +134,7 @@ GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, con
   if (!(o > 0)) return false;  // alpha <= o * g <= 0 < 1/255 everywhere
   s.mx = mx;
   s.my = my;
-  s.A = syy / det;
-  s.B = -sxy / det;
-  s.Cc = sxx / det;
+  set_conic(s, sxx, sxy, syy, det);
   if (!(std::isfinite(s.A) && std::isfinite(s.B) && std::isfinite(s.Cc))) return false;
   s.o = o;
   s.batch = static_cast<int32_t>(bids[i]);
@@ -150,9 +162,6 @@ GLSS_HOT_INLINE bool preprocess(const scalar_t* means, const scalar_t* covs, con
       q + std::abs(q) * 8.0 * eps * (1.0 + 2.0 * kappa) + 1e-3 * (1.0 + std::abs(q));
   if (!(qcut > 0)) return false;
   s.qcut = qcut;
-  s.dA = s.A;
-  s.dB = s.B;
-  s.dC = s.Cc;
   const double cdet = s.dA * s.dC - s.dB * s.dB;
   s.slope = -s.dB / s.dA;
   s.h0 = qcut / s.dA;
@@ -197,7 +206,12 @@ struct Binning {
   // (span_rows_scalar; lo > hi: none), two int32 per row from Splat::span_off. Computed once per
   // call, so neither the binning nor the tile loops of forward and backward evaluate the
   // ellipse again; every pass visits exactly these pixels.
-  std::vector<int32_t> row_spans;
+  // They are the op's row_spans output (rows): per Gaussian i three int32 at 3 i, (r0, r1,
+  // span_off) of its trimmed box ((1, 0, 0) when it reaches no pixel), then the span pairs;
+  // spans points at the pairs (into rows, or into the tensor a backward was given, which is
+  // only read).
+  at::Tensor rows;
+  int32_t* spans = nullptr;
   std::vector<int32_t> gauss_tiles;  // per Gaussian index: how many tiles its spans touch
 };
 
@@ -255,7 +269,7 @@ GLSS_HOT_INLINE void fill_row_spans_range(std::vector<Splat<scalar_t>>& splats,
     for (int32_t j = 0; j < nr; ++j) dys[j] = static_cast<scalar_t>(s.r0 + j) + half - s.my;
     rows(SpanRows{static_cast<double>(s.mx), s.slope, s.h0, s.h1, s.c0, s.c1}, dys.data(), nr,
          los.data(), his.data());
-    int32_t* sp = bn.row_spans.data() + 2 * off[i];
+    int32_t* sp = bn.spans + 2 * off[i];
     int32_t first = -1, last = -1, tiles = 0;
     int32_t cmin = std::numeric_limits<int32_t>::max(), cmax = -1;  // of the current band
     for (int32_t r = s.r0; r <= s.r1; ++r, sp += 2) {
@@ -285,7 +299,7 @@ GLSS_HOT_INLINE void fill_row_spans_range(std::vector<Splat<scalar_t>>& splats,
   }
 }
 
-// Fills bn.row_spans and bn.gauss_tiles for the kept Gaussians and trims each box to its
+// Fills bn.rows (bn.spans) and bn.gauss_tiles for the kept Gaussians and trims each box to its
 // first and last row with a non-empty span; a Gaussian without any is dropped (keep = 0): it
 // reaches no pixel. The tile count is the one for_each_tile visits (same bands, same spans).
 // range_fn(splats, keep, off, bn, i0, i1) runs fill_row_spans_range (an ISA variant of it).
@@ -298,10 +312,18 @@ void fill_row_spans(std::vector<Splat<scalar_t>>& splats, std::vector<uint8_t>& 
     off[i + 1] = off[i] + (keep[i] ? splats[i].r1 - splats[i].r0 + 1 : 0);
   TORCH_CHECK(2 * off[N] < std::numeric_limits<int32_t>::max(),
               "rasterize_bev_gaussians: too many (Gaussian, row) spans: ", off[N]);
-  bn.row_spans.resize(2 * off[N]);
+  bn.rows = at::empty({3 * N + 2 * off[N]}, at::TensorOptions().dtype(at::kInt));
+  int32_t* header = bn.rows.data_ptr<int32_t>();
+  bn.spans = header + 3 * N;
   bn.gauss_tiles.assign(N, 0);
   at::parallel_for(0, N, 256,
                    [&](int64_t i0, int64_t i1) { range_fn(splats, keep, off.data(), bn, i0, i1); });
+  for (int64_t i = 0; i < N; ++i) {
+    const bool k = keep[i] != 0;
+    header[3 * i] = k ? splats[i].r0 : 1;
+    header[3 * i + 1] = k ? splats[i].r1 : 0;
+    header[3 * i + 2] = k ? splats[i].span_off : 0;
+  }
 }
 
 // Visits the tiles that s's row spans touch, band of tile rows by band (exactly the tiles
@@ -396,7 +418,7 @@ void bin_gaussians(const std::vector<Splat<scalar_t>>& splats, const std::vector
   GLSS_PROF_ADD(kSort, t_sort);
   GLSS_PROF_T(t_count);
   const int64_t M = static_cast<int64_t>(bn.order.size());
-  const int32_t* spans = bn.row_spans.data();
+  const int32_t* spans = bn.spans;
   bn.entry_begin.assign(M + 1, 0);
   for (int64_t k = 0; k < M; ++k)
     bn.entry_begin[k + 1] = bn.entry_begin[k] + bn.gauss_tiles[bn.order[k]];

@@ -5,8 +5,9 @@
 // one band (a row of tiles) per task: for each Gaussian of the tile's list, in traversal
 // order, and each pixel of its filtered footprint inside the tile: alpha, the 1/255 cut, the
 // T < 1e-4 stop, and acc[pixel, :] += w f (a pixel-major accumulator that stays in L2), then
-// one transposed write of the band into (B, C, H, W). The tile lists it walks are returned
-// as the op's tile_offsets / flatten_ids outputs, for the backward.
+// one transposed write of the band into (B, C, H, W). The tile lists it walks and its row
+// spans are returned as the op's tile_offsets / flatten_ids / row_spans outputs, for the
+// backward.
 //
 // The band function is compiled for AVX-512, AVX2 and baseline x86-64 and chosen at run
 // time. The build passes -ffp-contract=off so that alpha is evaluated the same way here, in
@@ -144,7 +145,7 @@ GLSS_INLINE void forward_tile_impl(const FwdCtx<scalar_t>& ctx, int64_t tile,
   const scalar_t half = static_cast<scalar_t>(0.5);
   int64_t remaining = g.th * g.tw;
   const int64_t lb = bn.tile_begin[tile], le = bn.tile_begin[tile + 1];
-  const int32_t* spans = bn.row_spans.data();
+  const int32_t* spans = bn.spans;
   GLSS_PROF_T(t_loop);
   for (int64_t k = lb; k < le; ++k) {
     if (kAlpha && remaining == 0) break;
@@ -312,7 +313,7 @@ ForwardResult forward_cpu(const at::Tensor& means_in, const at::Tensor& covs_in,
             at::ones({batch_size, height, width}, fopts),
             at::zeros({batch_size, height, width}, fopts.dtype(at::kInt)),
             at::zeros({batch_size, ty, tx}, fopts.dtype(at::kInt)),
-            at::empty({0}, fopts.dtype(at::kInt))};
+            at::empty({0}, fopts.dtype(at::kInt)), at::empty({0}, fopts.dtype(at::kInt))};
   }
   check_gaussian_values(kForwardOp, means, covs, opacities, batch_ids, batch_size);
   GLSS_PROF_ADD(kCheck, t_check);
@@ -321,7 +322,7 @@ ForwardResult forward_cpu(const at::Tensor& means_in, const at::Tensor& covs_in,
   auto final_T = at::empty({batch_size, height, width}, fopts);
   auto n_contrib = at::empty({batch_size, height, width}, fopts.dtype(at::kInt));
   GLSS_PROF_ADD(kAlloc, t_alloc);
-  at::Tensor tile_offsets, flatten_ids;
+  at::Tensor tile_offsets, flatten_ids, row_spans;
   AT_DISPATCH_FLOATING_TYPES(features.scalar_type(), "rasterize_bev_gaussians_forward_cpu", [&] {
     Workspace<scalar_t> prep;
     prepare<scalar_t>(means, covs, opacities, batch_ids, batch_size, height, width, alpha,
@@ -346,10 +347,11 @@ ForwardResult forward_cpu(const at::Tensor& means_in, const at::Tensor& covs_in,
     });
     tile_offsets = tile_offsets_tensor(bn, batch_size);
     flatten_ids = bn.flatten_ids;
+    row_spans = bn.rows;
   });
   GLSS_PROF_ADD(kAll, t_all);
   GLSS_PROF_DUMP("fwd");
-  return {out, final_T, n_contrib, tile_offsets, flatten_ids};
+  return {out, final_T, n_contrib, tile_offsets, flatten_ids, row_spans};
 }
 }  // namespace
 

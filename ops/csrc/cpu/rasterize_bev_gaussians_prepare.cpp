@@ -182,6 +182,51 @@ void prepare_splats(const at::Tensor& means, const at::Tensor& covs,
 }
 
 template <typename scalar_t>
+void prepare_from_rows(const char* op, const at::Tensor& means, const at::Tensor& covs,
+                       const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
+                       int64_t H, int64_t W, const at::Tensor& rows, Prepared<scalar_t>& prep) {
+  const int64_t N = means.size(0);
+  const int64_t pairs = rows.numel() - 3 * N;
+  TORCH_CHECK_VALUE(pairs >= 0 && pairs % 2 == 0, op, ": row_spans must hold 3 N + 2 R int32 (N = ",
+                    N, "), got ", rows.numel());
+  const int64_t R = pairs / 2;
+  std::vector<Splat<scalar_t>>& splats = prep.splats;
+  std::vector<uint8_t>& keep = prep.keep;
+  Binning& bn = prep.bn;
+  splats.resize(N);
+  keep.resize(N);
+  set_grid(bn, B, H, W);
+  const scalar_t* m = means.data_ptr<scalar_t>();
+  const scalar_t* cv = covs.data_ptr<scalar_t>();
+  const scalar_t* o = opacities.data_ptr<scalar_t>();
+  const int64_t* bid = batch_ids.data_ptr<int64_t>();
+  const int32_t* header = rows.data_ptr<int32_t>();
+  GLSS_PROF_T(t_pre);
+  for (int64_t i = 0; i < N; ++i) {
+    const int32_t r0 = header[3 * i], r1 = header[3 * i + 1], off = header[3 * i + 2];
+    keep[i] = r0 <= r1 ? 1 : 0;
+    if (!keep[i]) continue;
+    TORCH_CHECK_VALUE(r0 >= 0 && r1 < H && off >= 0 && off + static_cast<int64_t>(r1 - r0) < R,
+                      op, ": row_spans of Gaussian ", i, " (rows ", r0, " to ", r1,
+                      ", span ", off, ") do not fit the grid (H = ", H, ") and its ", R,
+                      " spans (a forward's row_spans of these inputs)");
+    Splat<scalar_t>& s = splats[i];
+    const scalar_t sxx = cv[3 * i], sxy = cv[3 * i + 1], syy = cv[3 * i + 2];
+    s.mx = m[2 * i];
+    s.my = m[2 * i + 1];
+    set_conic(s, sxx, sxy, syy, sxx * syy - sxy * sxy);
+    s.o = o[i];
+    s.batch = static_cast<int32_t>(bid[i]);
+    s.r0 = r0;
+    s.r1 = r1;
+    s.span_off = off;
+  }
+  bn.rows = rows;
+  bn.spans = const_cast<int32_t*>(header) + 3 * N;  // only read
+  GLSS_PROF_ADD(kPre, t_pre);
+}
+
+template <typename scalar_t>
 void prepare(const at::Tensor& means, const at::Tensor& covs, const at::Tensor& opacities,
              const at::Tensor& batch_ids, int64_t B, int64_t H, int64_t W, bool alpha,
              Prepared<scalar_t>& prep) {
@@ -204,8 +249,10 @@ class SparePool {
     return prep;
   }
   void put(std::unique_ptr<Prepared<scalar_t>> prep) {
-    prep->bn.flatten_ids = at::Tensor();  // an output of the call, or a tensor it was given
+    prep->bn.flatten_ids = at::Tensor();  // outputs of the call, or tensors it was given
     prep->bn.ids = nullptr;
+    prep->bn.rows = at::Tensor();
+    prep->bn.spans = nullptr;
     std::lock_guard<std::mutex> lock(mu_);
     if (spares_.size() < kSpares) spares_.push_back(std::move(prep));
   }
@@ -238,6 +285,9 @@ Workspace<scalar_t>::~Workspace() {
                                   Prepared<T>&);                                            \
   template void prepare<T>(const at::Tensor&, const at::Tensor&, const at::Tensor&,         \
                            const at::Tensor&, int64_t, int64_t, int64_t, bool, Prepared<T>&); \
+  template void prepare_from_rows<T>(const char*, const at::Tensor&, const at::Tensor&,     \
+                                     const at::Tensor&, const at::Tensor&, int64_t, int64_t, \
+                                     int64_t, const at::Tensor&, Prepared<T>&);              \
   template class Workspace<T>;
 GLSS_INSTANTIATE(float)
 GLSS_INSTANTIATE(double)

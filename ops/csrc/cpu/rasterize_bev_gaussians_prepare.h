@@ -35,12 +35,22 @@ struct Prepared {
   Binning bn;
 };
 
-// Fills splats, keep, the row spans (bn.row_spans, bn.gauss_tiles) and the tile grid of bn for
-// contiguous CPU inputs: everything but the lists (instantiated for float and double).
+// Fills splats, keep, the row spans (bn.rows, bn.spans, bn.gauss_tiles) and the tile grid of bn
+// for contiguous CPU inputs: everything but the lists (instantiated for float and double).
 template <typename scalar_t>
 void prepare_splats(const at::Tensor& means, const at::Tensor& covs,
                     const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
                     int64_t H, int64_t W, Prepared<scalar_t>& prep);
+
+// What the backward's tile walk needs of prepare_splats, from a forward's row_spans output
+// (`rows`, contiguous int32): keep and each kept Gaussian's trimmed box from the header, the
+// conic from covs (set_conic: the same bits), bn.spans pointing into rows; no preprocessing,
+// no span evaluation. The header is checked for what memory safety needs (boxes inside the
+// grid, spans inside rows): a ValueError naming `op` otherwise.
+template <typename scalar_t>
+void prepare_from_rows(const char* op, const at::Tensor& means, const at::Tensor& covs,
+                       const at::Tensor& opacities, const at::Tensor& batch_ids, int64_t B,
+                       int64_t H, int64_t W, const at::Tensor& rows, Prepared<scalar_t>& prep);
 
 // prepare_splats, then the tile lists (bn.tile_begin, bn.flatten_ids, bn.ids).
 template <typename scalar_t>

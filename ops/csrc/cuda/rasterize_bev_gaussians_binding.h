@@ -169,7 +169,8 @@ ForwardResult forward(const at::Tensor& means_in, const at::Tensor& covs_in,
     check_result(r, Device::kForwardOp, scratch, means, covs, opacities, batch_ids,
                  batch_size);
   });
-  return {out, final_T, n_contrib, tile_offsets, lists.ids};
+  // row_spans is the CPU kernel's (these kernels test the footprint per pixel): empty.
+  return {out, final_T, n_contrib, tile_offsets, lists.ids, at::empty({0}, iopts)};
 }
 
 template <typename Device>
@@ -179,14 +180,16 @@ BackwardResult backward(const at::Tensor& grad_out_in, const at::Tensor& means_i
                         const at::Tensor& final_T_in, const at::Tensor& n_contrib_in,
                         int64_t batch_size, int64_t height, int64_t width,
                         c10::string_view blend, const c10::optional<at::Tensor>& tile_offsets_in,
-                        const c10::optional<at::Tensor>& flatten_ids_in) {
+                        const c10::optional<at::Tensor>& flatten_ids_in,
+                        const c10::optional<at::Tensor>& row_spans_in) {
   const cuda::Blend mode = parse_cuda_blend(blend, Device::kBackwardOp);
   check_inputs<Device>(Device::kBackwardOp, means_in, covs_in, features_in, opacities_in,
                        batch_ids_in, batch_size, height, width);
   check_backward_state(Device::kBackwardOp, grad_out_in, final_T_in, n_contrib_in, features_in,
                        batch_size, height, width);
+  // row_spans (the CPU kernel's) is checked, not needed.
   const bool given = check_binning(Device::kBackwardOp, tile_offsets_in, flatten_ids_in,
-                                   features_in, batch_size, height, width);
+                                   row_spans_in, features_in, batch_size, height, width);
   TORCH_CHECK_VALUE(!given || flatten_ids_in->numel() < (int64_t{1} << 31), Device::kBackwardOp,
                     ": flatten_ids must have fewer than 2^31 elements, got ",
                     flatten_ids_in->numel());

@@ -47,8 +47,9 @@ constexpr size_t kNumInputs = 6;  // the sixth, batch_size, is optional
 
 const OrtApi* g_api = nullptr;
 
-// (out, final_T, n_contrib, tile_offsets, flatten_ids); the node keeps only out.
-using ForwardFn = std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>(
+// (out, final_T, n_contrib, tile_offsets, flatten_ids, row_spans); the node keeps only out.
+using ForwardFn =
+    std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor, at::Tensor>(
     const at::Tensor&, const at::Tensor&, const at::Tensor&, const at::Tensor&,
     const at::Tensor&, int64_t, int64_t, int64_t, c10::string_view);
 
