@@ -2,8 +2,8 @@
 
 The forward's ``flatten_ids`` and ``row_spans`` outputs (the tile lists and the CPU kernel's row
 spans, see :func:`gaussianlss_ops.rasterize_bev_gaussians_with_state`) have data-dependent
-lengths (E, and 3 N + 2 R). A C++ Meta kernel cannot create such sizes in torch 2.1, so, as torchvision does for its ops'
-meta kernels, the abstract implementation is registered from Python
+lengths (E, and 3 N + 2 R). A C++ Meta kernel cannot create such sizes in torch 2.1, so, as
+torchvision does for its ops' meta kernels, the abstract implementation is registered from Python
 (``torch._custom_ops.impl_abstract``): under a fake mode with a shape environment each is a
 new unbacked SymInt (``ctx.create_unbacked_symint()``); every other output has a static shape.
 The backward's Meta kernel stays in C++ (``ops/csrc/meta/``): its shapes do not depend on data.

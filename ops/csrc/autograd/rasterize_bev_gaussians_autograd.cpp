@@ -1,8 +1,9 @@
 // Autograd of gaussian_lss::rasterize_bev_gaussians_forward, written once for every backend:
 // the forward saves the inputs it needs plus its non-differentiable outputs final_T,
 // n_contrib, tile_offsets, flatten_ids and row_spans (plain tensors: the per-pixel state, the
-// tile lists and the CPU kernel's row spans, rasterize_bev_gaussians.h), and the backward calls the backward op with them through
-// the dispatcher, so each device's backward kernel walks the lists its forward composited.
+// tile lists and the CPU kernel's row spans, rasterize_bev_gaussians.h), and the backward
+// calls the backward op with them through the dispatcher, so each device's backward kernel
+// walks the lists its forward composited.
 // Double backward is rejected with an explicit error.
 #include <torch/autograd.h>
 #include <torch/library.h>

@@ -205,7 +205,8 @@ Result bin_gaussians_impl(const GaussianInputs<T>& in, const BinningTarget& targ
   const int rank_bits = bit_width(n > 0 ? static_cast<uint64_t>(n - 1) : 0);
   const int tile_bits = bit_width(num_tiles > 0 ? static_cast<uint64_t>(num_tiles - 1) : 0);
   if (rank_bits + tile_bits > 64) return failure(Status::kTooLarge, "sort key wider than 64 bits");
-  if (given && (target.given_pairs < 0 || (target.given_pairs > 0 && target.given_ids == nullptr))) {
+  if (given &&
+      (target.given_pairs < 0 || (target.given_pairs > 0 && target.given_ids == nullptr))) {
     return failure(Status::kBadArgument, "null flatten_ids");
   }
 
