@@ -5,7 +5,7 @@
 // pixel-major (by its strides); the list is walked in reverse from final_T
 // (T_i = T_{i+1} / (1 - a_i)) keeping the scalar s = S_i . grad_out per pixel, so each
 // contribution costs one C-long dot product and one C-long axpy. Gradients go to a private
-// slot per (tile, Gaussian) entry and are reduced per Gaussian in entry order: no atomics, no
+// slot per (tile, Gaussian) entry and are reduced per Gaussian in tile order: no atomics, no
 // races, and the same bits whatever the thread count. The tile lists and row spans are the
 // forward's (its tile_offsets / flatten_ids / row_spans outputs, handed back as arguments),
 // or computed afresh when they are not given (the same ones: the preparation is a pure
