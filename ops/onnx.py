@@ -46,7 +46,9 @@ are not exported: a graph that uses them does not export.
 **ONNX Runtime.** :func:`custom_ops_library` is the path of the custom-op library built from
 ``ops/csrc/onnxruntime/`` (``gaussianlss_ops/_onnxruntime*.so``), to pass to
 ``onnxruntime.SessionOptions.register_custom_ops_library``; it runs the node through the
-op's C++ CPU kernel (:func:`session_options` does both steps). Without any custom op:
+op's C++ CPU kernel (:func:`session_options` does both steps; :func:`create_session` opens
+a CPU session for any exported file, registering the library only when the graph has
+``gaussian_lss`` nodes, and needs neither mmdet3d nor the plugin). Without any custom op:
 :func:`lower_to_standard_ops` (``gaussianlss_ops.onnx_lowering``) rewrites ``blend='sum'``
 nodes into standard ONNX operators.
 """
@@ -62,7 +64,8 @@ from torch import Tensor
 
 __all__ = ['DOMAIN', 'OP_TYPE', 'DOMAIN_VERSION', 'ATTRIBUTES', 'THRESHOLDS', 'ORT_BUILD_HINT',
            'register_symbolic', 'RasterizeExport', 'export_forward', 'custom_ops_library',
-           'has_custom_ops_library', 'session_options', 'lower_to_standard_ops']
+           'has_custom_ops_library', 'session_options', 'uses_custom_ops', 'create_session',
+           'lower_to_standard_ops']
 
 DOMAIN = 'gaussian_lss'
 OP_TYPE = 'RasterizeBEVGaussians'
@@ -222,6 +225,48 @@ def session_options(threads: int | None = None):
         opts.intra_op_num_threads = int(threads)
         torch.set_num_threads(int(threads))
     return opts
+
+
+def uses_custom_ops(proto_or_path: Any) -> bool:
+    """Whether the graph has ``gaussian_lss`` nodes (they need the custom-op library)."""
+    import onnx
+
+    proto = proto_or_path if isinstance(proto_or_path, onnx.ModelProto) else \
+        onnx.load(str(proto_or_path))
+
+    def walk(graph):
+        for node in graph.node:
+            if node.domain == DOMAIN:
+                return True
+            for attr in node.attribute:
+                if attr.g is not None and attr.g.node and walk(attr.g):
+                    return True
+        return False
+
+    return walk(proto.graph)
+
+
+def create_session(path: Any, threads: int | None = None):
+    """An ``onnxruntime.InferenceSession`` on the CPU for an exported file.
+
+    Args:
+        path: the ``.onnx`` file.
+        threads: intra-op threads of ONNX Runtime (and of torch, whose kernel runs the
+            custom node); None: the libraries' defaults.
+
+    Raises:
+        RuntimeError: the graph has ``gaussian_lss`` nodes and the custom-op library is not
+            built (the message names the build command).
+    """
+    import onnxruntime as ort
+
+    if uses_custom_ops(path):
+        opts = session_options(threads)
+    else:
+        opts = ort.SessionOptions()
+        if threads is not None:
+            opts.intra_op_num_threads = int(threads)
+    return ort.InferenceSession(str(path), opts, providers=['CPUExecutionProvider'])
 
 
 def lower_to_standard_ops(model, **kwargs):

@@ -59,7 +59,8 @@ def install(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize('tool', [
     'train.py', 'detection_quickstart.py', 'analysis_tools/k_sweep.py',
-    'dataset_converters/create_synthetic_nuscenes.py', 'misc/visualize.py'])
+    'analysis_tools/benchmark_onnx.py', 'dataset_converters/create_synthetic_nuscenes.py',
+    'misc/visualize.py'])
 def test_a_tool_runs_as_a_file_from_an_install(tool, install, tmp_path):
     """Run elsewhere, with the install and not the checkout's root on the import path (a tool
     that loads another, detection_quickstart.py and k_sweep.py, included)."""

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -41,6 +40,8 @@ from pathlib import Path
 from typing import Any
 
 from projects.GaussianLSS.gaussianlss_tools import tool_utils
+from projects.GaussianLSS.gaussianlss_tools.benchmark_utils import (
+    dataset_batch, peak_rss_mib, random_batch, rss_mib)
 
 # one row per group: the first attribute of the group that the model has (and is not None);
 # segmentors have bev_decoder + bev_head, the detectors bev_backbone + bev_neck + bbox_head
@@ -86,83 +87,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-# ---------------------------------------------------------------------------------- inputs
-def random_batch(cfg, batch_size: int, image_size: tuple[int, int] | None, device) -> dict:
-    """A preprocessed batch: random normalised images (B, 6, 3, H, W) and data samples with
-    the synthetic rig's six nuScenes cameras scaled to ``image_size`` (H, W)."""
-    import numpy as np
-    import torch
-    from mmdet3d.structures import Box3DMode, Det3DDataSample, LiDARInstance3DBoxes
-
-    from projects.GaussianLSS.nuscenes_synthetic import LIDAR_CHANNEL, build_rig
-
-    if image_size is None:
-        image_size = cfg.model.get('view_transform', {}).get('image_size')
-    if image_size is None:
-        raise ValueError('--inputs random needs --image-size H W (the config\'s '
-                         'model.view_transform.image_size is not set)')
-    h, w = (int(v) for v in image_size)
-    rig = build_rig((w, h))
-    lidar2ego = rig[LIDAR_CHANNEL].sensor2ego
-    order = cfg.get('camera_order', None) or [c for c in rig if c != LIDAR_CHANNEL]
-    cam2img, lidar2cam = [], []
-    for ch in order:
-        k = np.eye(4)
-        k[:3, :3] = rig[ch].intrinsic
-        cam2img.append(k)
-        lidar2cam.append(np.linalg.inv(rig[ch].sensor2ego) @ lidar2ego)
-    cam2img, lidar2cam = np.stack(cam2img), np.stack(lidar2cam)
-    n = len(order)
-    meta = dict(cam2img=cam2img, lidar2cam=lidar2cam, lidar2img=cam2img @ lidar2cam,
-                cam2lidar=np.linalg.inv(lidar2cam), img_aug_matrix=np.tile(np.eye(4), (n, 1, 1)),
-                lidar_aug_matrix=np.eye(4), img_shape=(h, w), pad_shape=(h, w), num_views=n,
-                # the detectors' box heads decode into these
-                box_type_3d=LiDARInstance3DBoxes, box_mode_3d=Box3DMode.LIDAR)
-    samples = []
-    for _ in range(batch_size):
-        s = Det3DDataSample()
-        s.set_metainfo(dict(meta))
-        samples.append(s)
-    g = torch.Generator().manual_seed(0)
-    imgs = torch.randn(batch_size, n, 3, h, w, generator=g).to(device)
-    return dict(inputs=dict(imgs=imgs), data_samples=samples)
-
-
-def dataset_batch(cfg, model, batch_size: int) -> dict:
-    """The first test batch, preprocessed (on the model's device)."""
-    import torch
-
-    loader = tool_utils.build_loader(cfg, 'test', batch_size=batch_size)
-    data = next(iter(loader))
-    with torch.no_grad():
-        return model.data_preprocessor(data, False)
-
-
 # ---------------------------------------------------------------------------------- timing
-def _proc_status_mib(key: str) -> float | None:
-    """A ``/proc/self/status`` memory field (``VmRSS``, ``VmHWM``) in MiB; None off Linux."""
-    try:
-        with open('/proc/self/status') as f:
-            for line in f:
-                if line.startswith(key + ':'):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return None
-
-
-def _rss_mib() -> float:
-    """Current resident set size of this process, MiB (0 where /proc is missing)."""
-    return _proc_status_mib('VmRSS') or 0.0
-
-
-def _peak_rss_mib() -> float:
-    """Peak resident set size of this process, MiB: ``VmHWM`` (the same counters as
-    ``VmRSS``), else ``ru_maxrss`` (KiB on Linux)."""
-    hwm = _proc_status_mib('VmHWM')
-    return hwm if hwm is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
 def present_stages(model) -> list[tuple[str, Any]]:
     """(attribute, module) of the benchmarked stages the model has, in data-flow order."""
     out = []
@@ -187,7 +112,7 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
 
     batch = data['inputs']['imgs'].shape[0]
     inputs, samples = data['inputs'], data['data_samples']
-    rss_before = _rss_mib()
+    rss_before = rss_mib()
     with torch.no_grad():
         for _ in range(warmup):
             model.predict(inputs, samples)
@@ -250,7 +175,7 @@ def benchmark_model(model, data: dict, device, warmup: int, iters: int) -> dict:
         result.update(memory_kind='cuda_max_memory_allocated',
                       peak_memory_mib=torch.cuda.max_memory_allocated(device) / 2 ** 20)
     else:
-        result.update(memory_kind='process_peak_rss', peak_memory_mib=_peak_rss_mib(),
+        result.update(memory_kind='process_peak_rss', peak_memory_mib=peak_rss_mib(),
                       rss_before_inference_mib=rss_before)
     aux = model.view_transform.last_aux
     if aux is not None and aux.retained_fraction is not None:

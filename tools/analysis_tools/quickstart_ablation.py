@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import statistics
 import subprocess
@@ -48,6 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from projects.GaussianLSS.gaussianlss_tools import tool_utils
+from projects.GaussianLSS.gaussianlss_tools.benchmark_utils import machine
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 QUICKSTART = REPO_ROOT / 'tools' / 'quickstart.py'
@@ -155,24 +155,6 @@ def _config_epochs(view_transform: str) -> int:
 
     CONFIGS = tool_utils.load_tool(QUICKSTART).CONFIGS
     return int(Config.fromfile(str(CONFIGS[view_transform])).train_cfg.max_epochs)
-
-
-def machine() -> dict:
-    """What a run's numbers depend on besides the code: CPU model, torch's kernel level."""
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                cpu = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return dict(cpu=cpu, cpu_capability=torch.backends.cpu.get_cpu_capability(),
-                isa_env={k: os.environ[k] for k in ('ATEN_CPU_CAPABILITY', 'ONEDNN_MAX_CPU_ISA',
-                                                    'GAUSSIAN_LSS_CPU_ISA') if k in os.environ},
-                cpu_count=os.cpu_count(), torch=torch.__version__)
 
 
 def git_commit() -> str | None:

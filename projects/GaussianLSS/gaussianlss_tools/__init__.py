@@ -1,5 +1,7 @@
 """The code the command-line tools of ``tools/`` import, beside the plugin: not a plugin itself.
 
+- :mod:`.benchmark_utils`: the benchmarks' inputs (random images with the synthetic rig's
+  cameras, or a config's first test batch), process memory counters and the machine;
 - :mod:`.depth_uncertainty`: the depth distributions against LiDAR (targets, metrics, the
   model run that pairs them);
 - :mod:`.figures`: the pictures of a prediction and of a data sample (``tools/misc/visualize.py``,

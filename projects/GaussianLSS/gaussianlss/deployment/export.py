@@ -38,8 +38,8 @@ from torch import Tensor, nn
 from ..structures import CameraInputs
 
 __all__ = ['INPUT_NAMES', 'OPSET', 'SegmentorExport', 'DetectorExport', 'export_module',
-           'model_kind', 'inputs_from_batch', 'export_onnx', 'small_inverse_symbolics',
-           'read_metadata', 'check_splat_mode']
+           'model_kind', 'inputs_from_batch', 'inputs_from_data', 'export_onnx',
+           'small_inverse_symbolics', 'read_metadata', 'check_splat_mode']
 
 INPUT_NAMES = ('imgs', 'lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')
 #: ONNX opset of the exports (ScatterND/ScatterElements with reduction='add' need 16)
@@ -149,10 +149,19 @@ def inputs_from_batch(model: nn.Module, data_batch: dict) -> tuple[tuple[Tensor,
         ``((imgs, lidar2img, img_aug_matrix, lidar_aug_matrix), data_samples)``.
     """
     data = model.data_preprocessor(data_batch, False)
+    return inputs_from_data(data), data['data_samples']
+
+
+def inputs_from_data(data: dict) -> tuple[Tensor, ...]:
+    """The ONNX inputs of a batch already through the data preprocessor (what it returns:
+    ``inputs['imgs']`` and the data samples with their camera metainfo).
+
+    Returns:
+        ``(imgs, lidar2img, img_aug_matrix, lidar_aug_matrix)``.
+    """
     imgs = data['inputs']['imgs']
-    samples = data['data_samples']
-    cams = CameraInputs.from_metainfo(samples, imgs.shape[1], imgs.device)
-    return (imgs, cams.lidar2img, cams.img_aug, cams.lidar_aug), samples
+    cams = CameraInputs.from_metainfo(data['data_samples'], imgs.shape[1], imgs.device)
+    return (imgs, cams.lidar2img, cams.img_aug, cams.lidar_aug)
 
 
 def check_splat_mode(model: nn.Module, splat: str) -> None:

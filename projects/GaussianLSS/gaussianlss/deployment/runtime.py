@@ -1,6 +1,7 @@
 """Exported models in ONNX Runtime on the CPU: sessions, predictions, evaluation.
 
-:func:`create_session` registers the splatting op's custom-op library
+:func:`create_session` (``gaussianlss_ops.onnx.create_session``, here for the deployment's
+callers) registers the splatting op's custom-op library
 (``gaussianlss_ops.onnx.custom_ops_library``) when the graph has ``gaussian_lss`` nodes (a
 ``--splat standard`` export needs none). :class:`OnnxPredictor` turns a dataloader batch into
 the data samples ``model.predict`` returns: the batch goes through the config's data
@@ -20,57 +21,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from gaussianlss_ops.onnx import create_session, uses_custom_ops
 from .export import INPUT_NAMES, DetectorExport, SegmentorExport, inputs_from_batch, \
     model_kind, read_metadata
 
 __all__ = ['uses_custom_ops', 'create_session', 'run_session', 'compare_with_eager',
            'OnnxPredictor', 'evaluate']
-
-
-def uses_custom_ops(proto_or_path: Any) -> bool:
-    """Whether the graph has ``gaussian_lss`` nodes (they need the custom-op library)."""
-    import onnx
-
-    from gaussianlss_ops.onnx import DOMAIN
-
-    proto = proto_or_path if isinstance(proto_or_path, onnx.ModelProto) else \
-        onnx.load(str(proto_or_path))
-
-    def walk(graph):
-        for node in graph.node:
-            if node.domain == DOMAIN:
-                return True
-            for attr in node.attribute:
-                if attr.g is not None and attr.g.node and walk(attr.g):
-                    return True
-        return False
-
-    return walk(proto.graph)
-
-
-def create_session(path: str | Path, threads: int | None = None):
-    """An ``onnxruntime.InferenceSession`` on the CPU for an exported file.
-
-    Args:
-        path: the ``.onnx`` file.
-        threads: intra-op threads of ONNX Runtime (and of torch, whose kernel runs the
-            custom node); None: the libraries' defaults.
-
-    Raises:
-        RuntimeError: the graph has ``gaussian_lss`` nodes and the custom-op library is not
-            built (the message names the build command).
-    """
-    import onnxruntime as ort
-
-    from gaussianlss_ops import onnx as ops_onnx
-
-    if uses_custom_ops(path):
-        opts = ops_onnx.session_options(threads)
-    else:
-        opts = ort.SessionOptions()
-        if threads is not None:
-            opts.intra_op_num_threads = int(threads)
-    return ort.InferenceSession(str(path), opts, providers=['CPUExecutionProvider'])
 
 
 def run_session(session, inputs: Sequence[Tensor]) -> list[np.ndarray]:
