@@ -2,10 +2,10 @@
 model's rays are, hand-built predictions with known answers (AbsRel 0, 68 % coverage at
 1 sigma, AUSE of an oracle and of a shuffled uncertainty), and the CLI end to end.
 
-The hand-built predictions replace the view transformer's ``last_aux`` after its forward
-(a forward hook), at the pixels the first, ordinary pass found LiDAR points in; the tool
-then runs as it always does, so the pixel bookkeeping between the LiDAR side and the
-prediction side is part of what is tested.
+The hand-built predictions replace the aux the view transformer returns (a forward hook
+that returns its result with a hand-built aux), at the pixels the first, ordinary pass found
+LiDAR points in; the tool then runs as it always does, so the pixel bookkeeping between the
+LiDAR side and the prediction side is part of what is tested.
 """
 from __future__ import annotations
 
@@ -19,7 +19,9 @@ import torch
 from tool_test_helpers import write_tiny_config
 
 from projects.GaussianLSS.gaussianlss_tools import depth_uncertainty as du
-from projects.GaussianLSS.gaussianlss.structures import CameraInputs, ViewTransformAux
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments_np
+from projects.GaussianLSS.gaussianlss.structures import (CameraInputs, ViewTransformAux,
+                                                         ViewTransformResult)
 from tools.analysis_tools import depth_uncertainty as du_cli
 from projects.GaussianLSS.gaussianlss_tools import tool_utils
 
@@ -38,19 +40,20 @@ def glss(tiny_nuscenes_root, tmp_path_factory):
 
 
 def run_with_aux(glss, make_aux) -> du.PixelPairs:
-    """Collect again with ``last_aux`` replaced by ``make_aux(sample_index, target_map)``;
-    ``target_map`` (N, fH, fW) holds the first pass's LiDAR depth per pixel (NaN: none)."""
+    """Collect again with the view transformer's returned aux replaced by
+    ``make_aux(sample_index, target_map)``; ``target_map`` (N, fH, fW) holds the first pass's
+    LiDAR depth per pixel (NaN: none)."""
     first = glss['pairs']
     vt = glss['model'].view_transform
     counter = iter(range(10 ** 6))
 
     def hook(module, inputs, output):
         s = next(counter)  # batch size 1: batch index = sample index
-        n = module.last_aux.depth.shape[1]
+        n = output.aux.depth.shape[1]
         tmap = np.full((n, *first.feature_size), np.nan)
         sel = first.sample == s
         tmap[first.view[sel], first.row[sel], first.col[sel]] = first.target[sel]
-        module.last_aux = make_aux(s, tmap)
+        return ViewTransformResult(output.bev, make_aux(s, tmap))  # replaces the output
 
     handle = vt.register_forward_hook(hook)
     try:
@@ -79,8 +82,7 @@ def test_lidar_point_lands_at_its_feature_pixel(glss):
     o = rays.origins[0, view].double()
     r = rays.directions[0, view, row, col].double()
     centre = [o + d * r for d in (13.7, -5.0)]  # -5: behind the camera, dropped
-    from projects.GaussianLSS.gaussianlss.view_transforms.camera_geometry import \
-        unproject_pixels
+    from projects.GaussianLSS.gaussianlss.geometry import unproject_pixels
     s_y, s_x = pairs.stride
     pix = torch.tensor([[[(col + 0.2) * s_x, (row + 0.9) * s_y],
                          [(col + 0.8) * s_x, (row + 0.1) * s_y]]], dtype=torch.float64)
@@ -119,7 +121,7 @@ def test_distribution_centred_on_lidar_scores_abs_rel_zero(glss):
         probs = np.zeros(t.shape + (len(c),))
         np.put_along_axis(probs, k[..., None], (1 - a)[..., None], -1)
         np.put_along_axis(probs, k[..., None] + 1, a[..., None], -1)
-        mean, var = du.distribution_moments(probs.reshape(-1, len(c)), c)
+        mean, var = depth_moments_np(probs.reshape(-1, len(c)), c)
         return aux_from(probs, mean.reshape(t.shape), var.reshape(t.shape))
 
     pairs = run_with_aux(glss, make)

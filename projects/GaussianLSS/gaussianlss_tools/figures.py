@@ -1,9 +1,9 @@
 r"""Pictures of a model's prediction for one sample, and of a data sample for the browser
 (``tools/misc/visualize.py``, ``tools/quickstart.py``, ``tools/misc/browse_dataset.py``).
 
-:func:`predict_for_visualization` runs a model's ``predict`` on a data batch and gathers, per
-sample, what the pictures need: the input images, the predicted and ground-truth BEV maps, and
-from the view transformer's ``last_aux`` the opacity, the depth uncertainty
+:func:`predict_for_visualization` runs a model's ``predict_with_aux`` on a data batch and
+gathers, per sample, what the pictures need: the input images, the predicted and ground-truth
+BEV maps, and from the view transformer's aux of that forward the opacity, the depth uncertainty
 ``\sigma_d = \sqrt{\sum_i p_i (d_i - \bar d)^2}`` (metres) and, for GaussianLSS, the splatted
 BEV Gaussians (means and covariances on the finest grid, recomputed from the same rays and
 depth moments the forward used). :func:`prediction_figure` and :func:`data_sample_figure`
@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from projects.GaussianLSS.gaussianlss.engine import unwrap_model
+from projects.GaussianLSS.gaussianlss.geometry import depth_moments
 from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 from projects.GaussianLSS.gaussianlss.visualization.drawing import (
     bev_panel, calibration_panel, denormalize_images, draw_bev_boxes, draw_projected_boxes,
@@ -27,28 +28,27 @@ __all__ = ['predict_for_visualization', 'prediction_figure', 'data_sample_figure
 
 
 def _depth_std(aux: Any, depth_bins: Any) -> np.ndarray | None:
-    """(B, N, fH, fW) depth standard deviation in metres from ``last_aux``, or None."""
-    import torch
-
+    """(B, N, fH, fW) depth standard deviation in metres from a view transformer's aux, or
+    None: ``aux.depth_var`` (what GaussianLSS splatted), else the distribution's
+    (the plugin's ``geometry.depth_moments``, float64)."""
     if aux is None:
         return None
     if aux.depth_var is not None:
         return aux.depth_var.clamp_min(0).sqrt().float().cpu().numpy()
     if depth_bins is not None:
-        p = aux.depth.double()
-        d = depth_bins.to(p).view(1, 1, -1, 1, 1)
-        mean = (p * d).sum(2, keepdim=True)
-        return torch.sqrt((p * (d - mean) ** 2).sum(2).clamp_min(0)).float().cpu().numpy()
+        _, var = depth_moments(aux.depth.double(), depth_bins)
+        return var.clamp_min(0).sqrt().float().cpu().numpy()
     return None
 
 
 def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = True
                               ) -> list[dict]:
-    """Run ``predict`` on a collated batch and collect the per-sample picture inputs.
+    """Run ``predict_with_aux`` on a collated batch and collect the per-sample picture inputs.
 
     Args:
-        model: a ``GaussianLSSSegmentor``-like model (``data_preprocessor``, ``predict``,
-            ``view_transform`` with ``last_aux``), possibly wrapped.
+        model: a ``GaussianLSSSegmentor``-like model (``data_preprocessor``,
+            ``predict_with_aux``: the data samples and the view transformer's aux,
+            ``view_transform``), possibly wrapped.
         data: a batch of the test dataloader (``inputs``, ``data_samples``).
         with_gaussians: also recompute the splatted BEV Gaussians (GaussianLSS only).
 
@@ -70,8 +70,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
     model.eval()
     with torch.no_grad():
         data = model.data_preprocessor(data, False)
-        samples = model.predict(data['inputs'], data['data_samples'])
-    aux = vt.last_aux
+        samples, aux = model.predict_with_aux(data['inputs'], data['data_samples'])
     prep = model.data_preprocessor
     mean = getattr(prep, 'mean', None)
     std = getattr(prep, 'std', None)
@@ -110,7 +109,7 @@ def predict_for_visualization(model: Any, data: dict, with_gaussians: bool = Tru
 
 
 def _bev_gaussians(vt: Any, cameras: CameraInputs, aux: Any) -> dict:
-    """The retained Gaussians of the last forward on the finest grid (numpy)."""
+    """The retained Gaussians of a forward (its ``aux``) on the finest grid (numpy)."""
     import torch
 
     from projects.GaussianLSS.gaussianlss.view_transforms.gaussian_lss import \
@@ -233,8 +232,7 @@ def data_sample_figure(results: dict, cam_cols: int = 3, bev_size: int | None = 
     Returns:
         (H, W, 3) uint8 BGR picture.
     """
-    from projects.GaussianLSS.gaussianlss.datasets.geometry import (box_bev_corners,
-                                                                    project_points)
+    from projects.GaussianLSS.gaussianlss.geometry import box_bev_corners, project_points_np
 
     for key in ('img', 'lidar2img', 'img_aug_matrix'):
         if key not in results:
@@ -251,8 +249,8 @@ def data_sample_figure(results: dict, cam_cols: int = 3, bev_size: int | None = 
     n_boxes = 0 if boxes is None else len(boxes)
     if n_boxes:
         corners = boxes.corners.numpy().reshape(-1, 3)  # (M*8, 3) augmented LiDAR frame
-        uv, depth = project_points(corners, results['lidar2img'], results['img_aug_matrix'],
-                                   laug)
+        uv, depth = project_points_np(corners, results['lidar2img'],
+                                      results['img_aug_matrix'], laug)
         imgs = [draw_projected_boxes(im, uv[v].reshape(-1, 8, 2), depth[v].reshape(-1, 8),
                                      colors) for v, im in enumerate(imgs)]
     cam_grid = tile_images(imgs, cam_cols)

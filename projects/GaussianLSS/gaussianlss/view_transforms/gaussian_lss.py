@@ -2,7 +2,7 @@ r"""GaussianLSS view transformer: per-pixel depth distributions as BEV Gaussians
 
 Every feature pixel of every view predicts a feature vector, a categorical depth
 distribution ``p`` over ``D`` bin centres ``d_1..d_D`` and an opacity. Its ray
-``X(d) = o + d r`` (exact inverse of the camera model, :mod:`.camera_geometry`) turns the depth
+``X(d) = o + d r`` (exact inverse of the camera model, :mod:`..geometry.camera`) turns the depth
 distribution into 3D points ``X_i = X(d_i)`` with weights ``p_i`` and hence into one Gaussian
 
 .. math::
@@ -10,7 +10,8 @@ distribution into 3D points ``X_i = X(d_i)`` with weights ``p_i`` and hence into
     \Sigma = \frac{k^2}{9} \sum_i p_i (X_i - \mu)(X_i - \mu)^T .
 
 Because the ``X_i`` lie on one ray, ``X_i - \mu = (d_i - \bar d) r`` with the depth mean
-``\bar d = \sum p_i d_i`` and variance ``\sigma_d^2 = \sum p_i (d_i - \bar d)^2``, so
+``\bar d = \sum p_i d_i`` and variance ``\sigma_d^2 = \sum p_i (d_i - \bar d)^2``
+(:func:`..geometry.depth_moments`), so
 
 .. math::
     \mu = o + \bar d\, r, \qquad \Sigma = \frac{k^2}{9} \sigma_d^2\, r r^T ,
@@ -43,13 +44,13 @@ from mmdet3d.registry import MODELS
 from torch import Tensor, nn
 
 from gaussianlss_ops import rasterize_bev_gaussians
-from .camera_geometry import CameraRays, bev_pixels_per_metre
-from ..structures import CameraInputs, ViewTransformAux
+from ..geometry import CameraRays, bev_pixels_per_metre, depth_moments
+from ..structures import ViewTransformAux
 from .common import ViewTransformBase, make_branch
 
-__all__ = ['GaussianLSSTransform', 'depth_moments', 'point_set_gaussians', 'ray_gaussians',
-           'gaussians_to_bev', 'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions',
-           'scale_grad', 'authors_mean_grad_factors']
+__all__ = ['GaussianLSSTransform', 'point_set_gaussians', 'ray_gaussians', 'gaussians_to_bev',
+           'ray_gaussians_bev', 'embedding_mlp', 'normalise_positions', 'scale_grad',
+           'authors_mean_grad_factors']
 
 
 class _ScaleGrad(torch.autograd.Function):
@@ -89,28 +90,6 @@ def authors_mean_grad_factors(grid_size: Sequence[int]) -> tuple[float, float]:
     """
     h, w = grid_size
     return 0.5 * float(w), 0.5 * float(h)
-
-
-def depth_moments(depth_probs: Tensor, depth_bins: Tensor) -> tuple[Tensor, Tensor]:
-    r"""Mean and variance of per-pixel depth distributions.
-
-    ``\bar d = \sum_i p_i d_i``, ``\sigma_d^2 = \sum_i p_i (d_i - \bar d)^2`` (the centred form:
-    no cancellation for peaked distributions far away).
-
-    Args:
-        depth_probs (Tensor[B, N, D, fH, fW]): probabilities over the bins (dim 2 sums to 1).
-        depth_bins (Tensor[D]): bin centres, metres.
-
-    Returns:
-        ``mean`` and ``var`` (Tensor[B, N, fH, fW]), metres and metres².
-    """
-    if depth_probs.dim() != 5 or depth_probs.shape[2] != depth_bins.numel():
-        raise ValueError(f'depth_probs must be (B, N, D={depth_bins.numel()}, fH, fW), got '
-                         f'{tuple(depth_probs.shape)}')
-    d = depth_bins.to(depth_probs).view(1, 1, -1, 1, 1)
-    mean = (depth_probs * d).sum(2)
-    var = (depth_probs * (d - mean.unsqueeze(2)).square()).sum(2)
-    return mean, var
 
 
 def point_set_gaussians(points: Tensor, weights: Tensor,
@@ -237,7 +216,7 @@ class GaussianLSSTransform(ViewTransformBase):
         in_channels: image feature channels ``C_in``.
         out_channels: feature channels ``C`` of the Gaussians and of the output.
         image_size: ``(H, W)`` input image size in pixels (stride = image / feature size); if
-            None, from ``metas`` ``pad_shape``/``img_shape``.
+            None, the cameras' ``image_size`` (the metainfo's ``pad_shape``/``img_shape``).
         feature_stride: explicit stride, overrides ``image_size``.
         depth_range: ``(d_min, d_max)`` metres of camera depth (default 1-61).
         num_depth_bins: ``D`` (default 64); the bin centres are used.
@@ -311,12 +290,15 @@ class GaussianLSSTransform(ViewTransformBase):
         conv_init: ``'mmcv'`` (default) or ``'pytorch'`` (the authors' initialisation of the
             branches, bottlenecks and ``bev_convs``); see :class:`.common.ViewTransformBase`.
 
-    Shapes: see :meth:`forward`. After a forward, ``self.last_aux`` is a
-    :class:`..structures.ViewTransformAux` (detached): ``opacity``, ``depth``, ``depth_mean``,
-    ``depth_var`` (the variance along the ray the Gaussians were built from: the
-    distribution's, or ``s^2`` with ``spread='predicted'``), the retained-Gaussian counts;
-    with ``spread='predicted'`` also ``depth_extent`` (``s``, metres) and
-    ``depth_var_distribution`` (the distribution's variance, not used for splatting).
+    Call: ``bev, aux = transform(img_feats, cameras)``
+    (:meth:`.common.ViewTransformBase.forward`; BEVFusion's call:
+    :meth:`.common.ViewTransformBase.forward_bevfusion`). ``aux`` is a
+    :class:`..structures.ViewTransformAux`: ``depth_logits`` (with their graph), and detached
+    ``opacity``, ``depth``, ``depth_mean``, ``depth_var`` (the variance along the ray the
+    Gaussians were built from: the distribution's, or ``s^2`` with ``spread='predicted'``),
+    the retained-Gaussian counts; with ``spread='predicted'`` also ``depth_extent`` (``s``,
+    metres) and ``depth_var_distribution`` (the distribution's variance, not used for
+    splatting).
     """
 
     SPREADS = ('uncertainty', 'predicted')
@@ -480,20 +462,23 @@ class GaussianLSSTransform(ViewTransformBase):
                 opacity.unflatten(0, (b, n)).squeeze(2), extent.unflatten(0, (b, n)))
 
     def splat(self, features: Tensor, depth_probs: Tensor, opacity: Tensor,
-              rays: CameraRays, extent: Tensor | None = None) -> Tensor:
-        """Gaussians from the predictions, splatted at every scale and fused.
+              rays: CameraRays, extent: Tensor | None = None
+              ) -> tuple[list[Tensor], ViewTransformAux]:
+        """Gaussians from the predictions, splatted at every scale.
 
         Args:
             features (Tensor[B, N, C, fH, fW]): per-pixel features.
             depth_probs (Tensor[B, N, D, fH, fW]): depth distributions over ``depth_bins``.
             opacity (Tensor[B, N, fH, fW]): in [0, 1].
-            rays: the pixels' rays (:func:`.camera_geometry.camera_rays`).
+            rays: the pixels' rays (:func:`..geometry.camera_rays`).
             extent (Tensor[B, N, fH, fW]): metres, the spread along the ray; required with
                 ``spread='predicted'`` (it replaces the distribution's standard deviation),
                 not accepted otherwise.
 
         Returns:
-            Tensor[B, C, H, W] on the finest grid; fills ``self.last_aux``.
+            ``maps``: one render Tensor[B, C, H_s, W_s] per grid of ``bev_sizes`` (fused by
+            ``self.fusion``), and the :class:`..structures.ViewTransformAux` of the Gaussians
+            (detached; :meth:`lift` adds the depth logits).
         """
         b, n, c, f_h, f_w = features.shape
         # the op runs in float32/64; under autocast the branches may hand us half precision
@@ -530,56 +515,34 @@ class GaussianLSSTransform(ViewTransformBase):
                 covs.reshape(-1, 3).index_select(0, idx).contiguous(),
                 feats.contiguous(), opac_k.contiguous(), batch_ids, b, size[0], size[1],
                 self.blend))
-        out = self.fusion(maps)
 
         total = keep.numel()
         retained = int(idx.numel())
-        self.last_aux = ViewTransformAux(
+        aux = ViewTransformAux(
             opacity=opac.detach(), depth_mean=mean.detach(), depth_var=var.detach(),
             depth=probs.detach(), num_gaussians=total, num_gaussians_retained=retained,
             num_gaussians_retained_per_sample=keep.view(b, -1).sum(1).detach(),
             retained_fraction=retained / max(total, 1))
         if dist_var is not None:
-            self.last_aux.depth_extent = var.sqrt().detach()
-            self.last_aux.depth_var_distribution = dist_var.detach()
-        return out
+            aux.depth_extent = var.sqrt().detach()
+            aux.depth_var_distribution = dist_var.detach()
+        return maps, aux
 
-    def forward(self, img_feats: Any, points: Any = None, lidar2image: Tensor | None = None,
-                camera_intrinsics: Tensor | None = None, camera2lidar: Tensor | None = None,
-                img_aug_matrix: Tensor | None = None, lidar_aug_matrix: Tensor | None = None,
-                metas: Any = None, cameras: CameraInputs | None = None, **kwargs) -> Tensor:
-        """Lift multi-view image features to a BEV feature map.
-
-        The argument order is mmdet3d BEVFusion's ``view_transform`` call, so this module can
-        replace its ``LSSTransform``.
+    def lift(self, x: Tensor, rays: CameraRays) -> tuple[list[Tensor], ViewTransformAux]:
+        """The branches, the embeddings and the splatting: one render per scale and the aux
+        (:meth:`.common.ViewTransformBase.lift`; the shared forward fuses the renders).
 
         Args:
-            img_feats (Tensor[B, N, C_in, fH, fW]): image features.
-            points: unused (BEVFusion passes the LiDAR points).
-            lidar2image (Tensor[B, N, 4, 4]): ``cam2img @ lidar2cam``; None: from
-                ``camera_intrinsics`` + ``camera2lidar``.
-            camera_intrinsics (Tensor[B, N, 4, 4]): ``cam2img``, used only without
-                ``lidar2image``.
-            camera2lidar (Tensor[B, N, 4, 4]): used only without ``lidar2image``.
-            img_aug_matrix (Tensor[B, N, 4, 4]): image augmentation (BEVFusion layout),
-                required with the matrices.
-            lidar_aug_matrix (Tensor[B, 4, 4]): BEV augmentation; None: the identity.
-            metas (list[dict]): per-sample metainfo (or data samples): the input size
-                (``pad_shape``/``img_shape``) when ``image_size``/``feature_stride`` are not
-                configured, and the cameras when neither ``cameras`` nor the matrices are
-                given (:meth:`..structures.CameraInputs.from_metainfo`).
-            cameras: the batch's :class:`..structures.CameraInputs` (what the models pass);
-                the matrices are then not read.
+            x (Tensor[B, N, C_in, fH, fW]): image features.
+            rays: the rays of their pixels.
 
         Returns:
-            Tensor[B, out_channels, H, W], the finest grid of ``bev_scales`` (transposed to
-            (B, C, W, H) with ``bev_layout='xy'``).
+            The renders of :meth:`splat` and its aux with ``depth_logits``
+            (Tensor[B, N, D, fH, fW], not detached: what a depth loss trains).
         """
-        x, rays = self.prepare_inputs(img_feats, lidar2image, camera_intrinsics, camera2lidar,
-                                      img_aug_matrix, lidar_aug_matrix, metas, cameras)
         feats, logits, opacity, *extent = self.predict(x)
         probs = logits.to(torch.promote_types(logits.dtype, torch.float32)).softmax(2)
         feats = self.embed(feats, probs, rays)
-        bev = self.splat(feats, probs, opacity, rays, *extent)
-        self.last_aux.depth_logits = logits
-        return self.to_output_layout(self.post_render(bev))
+        maps, aux = self.splat(feats, probs, opacity, rays, *extent)
+        aux.depth_logits = logits
+        return maps, aux
