@@ -140,7 +140,7 @@ def _torch_call(spec: dict, feed: dict):
     """The export wrapper of the model (eager, or ``torch.compile``-d) on the inputs."""
     import torch
 
-    from projects.GaussianLSS.gaussianlss.deployment import INPUT_NAMES, export_module
+    from projects.GaussianLSS.gaussianlss_tools.deployment import INPUT_NAMES, export_module
 
     cfg = tool_utils.load_config(spec['config'])
     module = export_module(tool_utils.build_model(cfg, spec['weights']))
@@ -233,7 +233,7 @@ def _disable_pretrained(cfg) -> bool:
 
 
 def _export(model, inputs, path: Path, splat: str, meta: dict) -> dict:
-    from projects.GaussianLSS.gaussianlss.deployment import export_onnx
+    from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx
 
     t0 = time.perf_counter()
     try:
@@ -250,7 +250,7 @@ def benchmark_model(index: int, config: str, checkpoint: str | None, args: argpa
     import numpy as np
     import torch
 
-    from projects.GaussianLSS.gaussianlss.deployment import (INPUT_NAMES, check_splat_mode,
+    from projects.GaussianLSS.gaussianlss_tools.deployment import (INPUT_NAMES, check_splat_mode,
                                                              export_module, inputs_from_data,
                                                              model_kind)
 
@@ -267,11 +267,14 @@ def benchmark_model(index: int, config: str, checkpoint: str | None, args: argpa
     kind = model_kind(model)
     data = dataset_batch(cfg, model, args.batch_size) if args.data_root else \
         random_batch(cfg, args.batch_size, None, 'cpu')
+    returned: dict = {}  # the aux the view transformer returns (the Gaussians kept)
+    hook = model.view_transform.register_forward_hook(
+        lambda _m, _i, out: returned.update(aux=getattr(out, 'aux', None)))
     with torch.no_grad():
         inputs = inputs_from_data(data)
         export_module(model)(*inputs)  # the Gaussians the filter keeps on these inputs
-    aux = getattr(model.view_transform, 'last_aux', None)
-    retained = getattr(aux, 'retained_fraction', None)
+    hook.remove()
+    retained = getattr(returned.get('aux'), 'retained_fraction', None)
     params_m = sum(p.numel() for p in model.parameters()) / 1e6
     # what the children load: the same config, weights and inputs
     cfg.dump(str(folder / 'config.py'))

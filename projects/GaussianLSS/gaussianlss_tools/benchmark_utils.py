@@ -3,7 +3,7 @@
 - :func:`random_batch`: random normalised images with the synthetic rig's six nuScenes
   cameras (no data needed); :func:`dataset_batch`: the first test batch of a config. Both
   preprocessed, as ``model.predict`` takes them (``tools/analysis_tools/benchmark.py``), and
-  as :func:`projects.GaussianLSS.gaussianlss.deployment.export.inputs_from_data` turns them
+  as :func:`projects.GaussianLSS.gaussianlss_tools.deployment.export.inputs_from_data` turns them
   into the ONNX inputs (``tools/analysis_tools/benchmark_onnx.py``);
 - :func:`rss_mib`, :func:`peak_rss_mib`: this process's resident set now and at its peak;
 - :func:`machine`: the CPU and torch's kernel level, what a timing depends on besides the
