@@ -250,9 +250,8 @@ def benchmark_model(index: int, config: str, checkpoint: str | None, args: argpa
     import numpy as np
     import torch
 
-    from projects.GaussianLSS.gaussianlss_tools.deployment import (INPUT_NAMES, check_splat_mode,
-                                                             export_module, inputs_from_data,
-                                                             model_kind)
+    from projects.GaussianLSS.gaussianlss_tools.deployment import (
+        INPUT_NAMES, check_splat_mode, export_module, inputs_from_data, model_kind)
 
     options = dict(args.cfg_options or {})
     if args.blend is not None:
