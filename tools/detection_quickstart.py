@@ -7,18 +7,20 @@ Usage::
         [--train-on-eval] [--threads N] [--config FILE] [--cfg-options key=value ...]
 
 The detectors (``configs/quickstart/``) share the backbone (RegNetX-200MF, random init), the
-96x256 images, the 32-channel image features, the data pipeline, the optimiser and the
-schedule; they differ in what follows the image features:
+96x256 images, the 32-channel image features and the data pipeline; they differ in what
+follows the image features and in their schedules:
 
 * ``bevdet``: GaussianLSS, a SECOND BEV encoder and mmdet3d's CenterHead
-  (``bevdet_quickstart_cpu.py``);
+  (``bevdet_quickstart_cpu.py``; with class-balanced sampling: ``--config
+  configs/quickstart/bevdet_cbgs_quickstart_cpu.py``, 10 epochs of 455 iterations);
 * ``bevformer``: the same BEV encoder and the BEVFormer-style query head
   (``bevformer_quickstart_cpu.py``);
 * ``official``: the authors' detector shrunk (their lifting options, no BEV encoder,
   ``GaussianLSSSparseQueryHead``; ``official_quickstart_cpu.py``).
 
-Each one trains for ``--epochs`` epochs on mini_train (the same iterations for all: 160
-samples at batch 2 = 80 per epoch), then ``Runner.test`` evaluates the last checkpoint on the
+Each one trains on mini_train for its config's epochs (40 epochs of 160 samples at batch 2 =
+3,200 iterations) or for ``--epochs`` epochs, then ``Runner.test`` evaluates the last
+checkpoint on the
 held-out mini_val scenes with mmdet3d's ``NuScenesMetric`` (the devkit's NDS and mAP). The
 dataset is generated and converted first when ``--data-root`` has none (as
 ``tools/quickstart.py``). Written into ``--work-dir``: one folder per detector (its config,
@@ -28,13 +30,18 @@ detector given to ``--detectors`` (e.g. ``configs/quickstart/bevdet_cbgs_quickst
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import time
-from pathlib import Path
 
-from projects.GaussianLSS.gaussianlss_tools import tool_utils
+# one OpenMP / OpenBLAS thread outside torch's own pool, set before numpy and torch load (why:
+# tools/quickstart.py)
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from projects.GaussianLSS.gaussianlss_tools import tool_utils  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 _quickstart = tool_utils.load_tool(REPO_ROOT / 'tools' / 'quickstart.py')
@@ -63,8 +70,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument('--data-root', default='data/nuscenes_synthetic',
                    help='synthetic nuScenes root (generated when absent)')
     p.add_argument('--work-dir', default='work_dirs/detection_quickstart')
-    p.add_argument('--epochs', type=int, default=40,
-                   help='epochs for every detector (default 40 = 3,200 iterations)')
+    p.add_argument('--epochs', type=int, default=None,
+                   help="epochs for every detector (default: each config's own)")
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--detectors', nargs='+', default=list(DETECTORS), choices=list(DETECTORS))
     p.add_argument('--train-on-eval', action='store_true',
@@ -77,7 +84,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument('--cfg-options', nargs='+', action=DictAction,
                    help='overrides applied to every detector')
     args = p.parse_args(argv)
-    if args.epochs < 1 or args.threads < 1:
+    if (args.epochs is not None and args.epochs < 1) or args.threads < 1:
         p.error(f'--epochs and --threads must be >= 1 (got {args.epochs}, {args.threads})')
     if args.config is not None:
         if len(args.detectors) != 1:
@@ -113,7 +120,8 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
     # last epoch, whatever val_interval says)
     cfg.val_cfg = cfg.val_dataloader = cfg.val_evaluator = None
     cfg.dump(str(work_dir / 'config.py'))
-    log(f'{name}: training for {args.epochs} epochs ({shown(config)}) ...')
+    epochs = cfg.train_cfg.max_epochs
+    log(f'{name}: training for {epochs} epochs ({shown(config)}) ...')
     t = time.perf_counter()
     runner = Runner.from_cfg(cfg)
     runner.train()
@@ -128,7 +136,8 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
         raise KeyError(f'{name}: the test metrics have no {missing}; got {sorted(metrics)}')
     params = sum(p.numel() for p in runner.model.parameters())
     return dict(config=shown(config), nds=metrics[NDS_KEY],
-                map=metrics[MAP_KEY], metrics=metrics, iterations=iters, params=params,
+                map=metrics[MAP_KEY], metrics=metrics, epochs=epochs, iterations=iters,
+                params=params,
                 train_s=train_s, test_s=test_s)
 
 

@@ -26,11 +26,18 @@ Steps, each printed as it runs:
 """
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import time
-from pathlib import Path
+
+# Before numpy and torch load: their OpenMP / OpenBLAS pools would otherwise start one thread
+# per core in the main process and again in the data worker forked from it, which
+# oversubscribes 2 cores (the BEVDet quickstart detector, idle: 0.71 s an iteration without
+# this, 0.46 with it). torch's own pool is sized by --threads.
+os.environ.setdefault('OMP_NUM_THREADS', '1')
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 
 REPO_ROOT = Path(__file__).resolve().parents[1]

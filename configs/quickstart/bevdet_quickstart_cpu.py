@@ -68,7 +68,9 @@ model = dict(
     train_cfg=dict(grid_size=[bev_grid, bev_grid, 1], voxel_size=voxel_size, min_radius=1),
     test_cfg=dict(voxel_size=voxel_size[:2]))
 
-max_epochs = 10
+# 40 epochs = 3,200 iterations at batch 2 on mini_train's 160 frames, what
+# tools/detection_quickstart.py trains the three detectors for (about 24 min idle on 2 cores)
+max_epochs = 40
 # 5e-3: with depth supervision 2e-3 underfits in 40 epochs (held-out car AP@2m 0.31 at 2e-3,
 # 0.34 at 5e-3; NDS 0.086, 0.106)
 lr = 5e-3

@@ -45,6 +45,24 @@ def test_bad_arguments_stop_before_any_work(tmp_path):
         dq.parse_args(['--detectors', 'bevdet', '--config', str(tmp_path / 'missing.py')])
 
 
+def test_each_detector_trains_its_configs_schedule_unless_told():
+    """Without --epochs each detector trains its config's schedule: 40 epochs (3,200
+    iterations on mini_train) for the three, 10 of the CBGS variant's longer epochs."""
+    from tools import detection_quickstart as dq
+
+    assert dq.parse_args([]).epochs is None
+    data, work = dq.REPO_ROOT / 'data', dq.REPO_ROOT / 'work_dirs'
+    configs = {**dq.DETECTORS,
+               'cbgs': dq.REPO_ROOT / 'configs/quickstart/bevdet_cbgs_quickstart_cpu.py'}
+    for name, path in configs.items():
+        cfg = dq.load_cfg(path, data, work)
+        epochs = 10 if name == 'cbgs' else 40
+        assert cfg.train_cfg.max_epochs == epochs, name
+        assert cfg.default_hooks.checkpoint.interval == epochs, name
+        cosine = [s for s in cfg.param_scheduler if s.type == 'CosineAnnealingLR']
+        assert [(s.T_max, s.end) for s in cosine] == [(epochs, epochs)], name
+
+
 def test_train_on_eval_trains_on_the_evaluation_frames(tiny_nuscenes_root, tmp_path, capsys):
     from mmengine.config import Config
 
