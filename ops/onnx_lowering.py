@@ -21,7 +21,12 @@ an ONNX model (``gaussianlss_ops.onnx``) whose ``blend`` is ``"sum"`` into stand
   of each, ``d = p + 0.5 - mu``, the kernels' tests (inside the box ``|d_x|, |d_y| <= r``,
   ``o g >= 1/255``) and ``alpha = min(0.99, o g)`` with the kernels' evaluation order of
   ``-0.5 (A d_x d_x + 2 B d_x d_y + C d_y d_y)``, keeps the composited pairs (``Compress``) and
-  adds ``alpha f`` into the (B H W, C) image with ``ScatterND(reduction='add')``.
+  adds ``alpha f`` into the (B H W, C) image with ``ScatterElements(reduction='add')`` (its
+  index: the pixel row repeated over the C channels). Not ``ScatterND``: the spec adds
+  duplicate indices in order, but ONNX Runtime's CPU ScatterND splits the index rows over
+  its intra-op threads, and the additions of rows that share a pixel race (lost updates:
+  about 1e-3 of the output's range at the paper's 224x480 model on 2 threads;
+  microsoft/onnxruntime#18048, #23396).
 
 Memory: every tensor of a step has at most N rows (N x C for the features of the kept
 pairs), never N x K^2 x C. Time: ``S^2`` loop steps over prefixes; in total about the number
@@ -41,7 +46,7 @@ from .onnx import DOMAIN, OP_TYPE, THRESHOLDS
 
 __all__ = ['lower_to_standard_ops', 'lower_node', 'MIN_OPSET']
 
-#: ScatterND / ScatterElements with reduction='add' need opset 16
+#: ScatterElements with reduction='add' needs opset 16
 MIN_OPSET = 16
 
 
@@ -228,7 +233,11 @@ def lower_node(node, graph_name: str = '') -> list:
     pix_k = op('Unsqueeze', op('Compress', pix, keep, axis=0), ci([1]))
     alpha_k = op('Unsqueeze', op('Compress', alpha, keep, axis=0), ci([1]))
     f_k = op('Compress', srt['f'], keep, axis=0)  # the condition covers the prefix only
-    acc_out = op('ScatterND', acc_in, pix_k, op('Mul', f_k, alpha_k), reduction='add')
+    upd = op('Mul', f_k, alpha_k)
+    # several Gaussians of a step may land on one pixel: ScatterElements, not ScatterND
+    # (whose ONNX Runtime kernel races on such rows; see the module docstring)
+    acc_out = op('ScatterElements', acc_in, op('Expand', pix_k, op('Shape', upd)), upd,
+                 axis=0, reduction='add')
     cond_out = op('Identity', cond_in)
     body = helper.make_graph(
         bd.nodes, bd.name('body'),
@@ -259,7 +268,7 @@ def lower_to_standard_ops(model, check: bool = True):
     default = [o for o in out.opset_import if o.domain in ('', 'ai.onnx')]
     if not default or default[0].version < MIN_OPSET:
         raise ValueError(f'the standard-operator lowering needs opset >= {MIN_OPSET} '
-                         f'(ScatterND with reduction), the model has '
+                         f'(ScatterElements with reduction), the model has '
                          f'{default[0].version if default else None}')
     nodes = []
     for node in out.graph.node:

@@ -129,6 +129,31 @@ def test_standard_lowering_matches_the_kernel(exported, case):
         assert (np.abs(out).sum(1) > 0).all()
 
 
+def test_standard_lowering_is_exact_when_pixels_are_shared_on_several_threads(exported, tmp_path):
+    """10,000 sharp Gaussians of 64 channels on one 20x24 sample: each loop step adds
+    thousands of pairs into the same few hundred pixels, and ONNX Runtime runs on 4 intra-op
+    threads. An add that several threads may split (ONNX Runtime's ScatterND with
+    reduction='add', which loses colliding additions) is off here by about 10 % of the
+    output's range, and differs from call to call."""
+    import onnx
+    import onnxruntime as ort
+
+    from gaussianlss_ops import rasterize_bev_gaussians
+    from gaussianlss_ops.onnx import lower_to_standard_ops
+    path = export_splat(tmp_path / 'sum64.onnx', H, W, 'sum', channels=64)
+    model = lower_to_standard_ops(onnx.load(str(path)))
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 4
+    sess = ort.InferenceSession(model.SerializeToString(), opts,
+                                providers=['CPUExecutionProvider'])
+    args = gaussians(10000, 1, 3.0, channels=64, grid=(H, W))
+    ref = rasterize_bev_gaussians(*args[:5], 1, H, W, 'sum').numpy()
+    scale = float(np.abs(ref).max())
+    for _ in range(3):
+        out = sess.run(None, feed(args))[0]
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-5 * scale)
+
+
 def test_standard_lowering_refuses_alpha_blending(exported):
     import onnx
 
