@@ -42,7 +42,7 @@ __all__ = ['INPUT_NAMES', 'OPSET', 'SegmentorExport', 'DetectorExport', 'export_
            'small_inverse_symbolics', 'read_metadata', 'check_splat_mode']
 
 INPUT_NAMES = ('imgs', 'lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')
-#: ONNX opset of the exports (ScatterND/ScatterElements with reduction='add' need 16)
+#: ONNX opset of the exports (ScatterElements with reduction='add' needs 16)
 OPSET = 17
 METADATA_KEY = 'gaussianlss'
 
