@@ -25,7 +25,7 @@ an ONNX model (``gaussianlss_ops.onnx``) whose ``blend`` is ``"sum"`` into stand
   index: the pixel row repeated over the C channels). Not ``ScatterND``: the spec adds
   duplicate indices in order, but ONNX Runtime's CPU ScatterND splits the index rows over
   its intra-op threads, and the additions of rows that share a pixel race (lost updates:
-  about 1e-3 of the output's range at the paper's 224x480 model on 2 threads;
+  up to 2 % of a BEV scale's range at the paper's 224x480 model on 2 threads;
   microsoft/onnxruntime#18048, #23396).
 
 Memory: every tensor of a step has at most N rows (N x C for the features of the kept

@@ -133,7 +133,7 @@ def test_standard_lowering_is_exact_when_pixels_are_shared_on_several_threads(ex
     """10,000 sharp Gaussians of 64 channels on one 20x24 sample: each loop step adds
     thousands of pairs into the same few hundred pixels, and ONNX Runtime runs on 4 intra-op
     threads. An add that several threads may split (ONNX Runtime's ScatterND with
-    reduction='add', which loses colliding additions) is off here by about 10 % of the
+    reduction='add', which loses colliding additions) is off here by 10 % to 25 % of the
     output's range, and differs from call to call."""
     import onnx
     import onnxruntime as ort
