@@ -19,8 +19,8 @@ follows the image features and in their schedules:
   ``GaussianLSSSparseQueryHead``; ``official_quickstart_cpu.py``).
 
 Each one trains on mini_train for its config's epochs (40 epochs of 160 samples at batch 2 =
-3,200 iterations) or for ``--epochs`` epochs, then ``Runner.test`` evaluates the last
-checkpoint on the
+3,200 iterations) or for ``--epochs`` epochs, then the test loop evaluates the trained
+weights (an EMA config's averaged ones, as ``tools/test.py`` scores its checkpoint) on the
 held-out mini_val scenes with mmdet3d's ``NuScenesMetric`` (the devkit's NDS and mAP). The
 dataset is generated and converted first when ``--data-root`` has none (as
 ``tools/quickstart.py``). Written into ``--work-dir``: one folder per detector (its config,
@@ -46,6 +46,7 @@ from projects.GaussianLSS.gaussianlss_tools import tool_utils  # noqa: E402
 REPO_ROOT = Path(__file__).resolve().parents[1]
 _quickstart = tool_utils.load_tool(REPO_ROOT / 'tools' / 'quickstart.py')
 load_cfg, prepare_data = _quickstart.load_cfg, _quickstart.prepare_data
+test_after_training = _quickstart.test_after_training
 
 DETECTORS = {
     'bevdet': REPO_ROOT / 'configs/quickstart/bevdet_quickstart_cpu.py',
@@ -116,7 +117,7 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
         while 'dataset' in train_set:  # a wrapper (GaussianLSSCBGSDataset): the frames inside
             train_set = train_set.dataset
         train_set.ann_file = cfg.val_dataloader.dataset.ann_file
-    # evaluated once, by Runner.test below (the train loop would also validate after its
+    # evaluated once, by the test loop below (the train loop would also validate after its
     # last epoch, whatever val_interval says)
     cfg.val_cfg = cfg.val_dataloader = cfg.val_evaluator = None
     cfg.dump(str(work_dir / 'config.py'))
@@ -129,7 +130,7 @@ def run_one(name: str, args: argparse.Namespace, root: Path, work_dir: Path) -> 
     iters = runner.train_loop.iter
     log(f'{name}: evaluating on mini_val ...')
     t = time.perf_counter()
-    metrics = {k: float(v) for k, v in runner.test().items()}
+    metrics = {k: float(v) for k, v in test_after_training(runner).items()}
     test_s = time.perf_counter() - t
     missing = [k for k in (NDS_KEY, MAP_KEY) if k not in metrics]
     if missing:

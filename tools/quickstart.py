@@ -156,6 +156,20 @@ def load_cfg(config: Path, root: Path, work_dir: Path, seed: int = 0, epochs: in
     return cfg
 
 
+def test_after_training(runner) -> dict:
+    """The test metrics of the model ``runner`` has just trained, in the same process.
+
+    ``Runner.test`` runs the hooks' ``before_run`` a second time. After ``train`` that makes
+    mmengine's ``EMAHook`` rebuild its average from the raw weights, so a config with EMA
+    would be scored on its raw weights, not on the averaged ones its checkpoint holds (and
+    ``tools/test.py`` scores). The test loop runs the hooks the evaluation needs
+    (``before_test``: the results folder; ``before_test_epoch``: EMA swaps its average in).
+    """
+    metrics = runner.test_loop.run()
+    runner.call_hook('after_run')
+    return metrics
+
+
 def depth_summary(runner) -> dict:
     """The depth distributions against the test split's LiDAR (AbsRel, coverage at k = 1,
     AUSE, ...: ``gaussianlss_tools/depth_uncertainty.py``'s ``summary``)."""
@@ -207,7 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
         raise FileNotFoundError(f'no checkpoint was written to {work_dir}')
     log('evaluating on the held-out scenes (mini_val) ...')
     t = time.perf_counter()
-    metrics = {k: float(v) for k, v in runner.test().items()}
+    metrics = {k: float(v) for k, v in test_after_training(runner).items()}
     times['test_s'] = time.perf_counter() - t
     log('depth uncertainty against the LiDAR of the held-out scenes ...')
     t = time.perf_counter()

@@ -96,3 +96,40 @@ def test_another_config_through_a_dataset_wrapper(tiny_nuscenes_root, tmp_path, 
     assert result['config'] == 'configs/quickstart/bevdet_cbgs_quickstart_cpu.py'
     assert '| bevdet | `configs/quickstart/bevdet_cbgs_quickstart_cpu.py` |' in \
         capsys.readouterr().out
+
+
+def test_an_ema_config_is_scored_on_its_averaged_weights(tiny_nuscenes_root, tmp_path):
+    """With mmengine's EMAHook the in-process evaluation sees the averaged weights, those of
+    the checkpoint's ``state_dict`` (what tools/test.py scores), not the raw ones. With
+    ``Runner.test`` after ``train`` it saw the raw ones: its second ``before_run`` rebuilt the
+    average from them."""
+    import torch
+    from mmengine.hooks import Hook
+    from mmengine.registry import HOOKS
+
+    from tools import detection_quickstart as dq
+
+    seen = {}
+
+    @HOOKS.register_module(name='_RecordTestWeights', force=True)
+    class _RecordTestWeights(Hook):
+        def before_test_epoch(self, runner) -> None:  # after EMAHook's swap (lower priority)
+            seen.update({k: v.detach().clone() for k, v in runner.model.state_dict().items()})
+
+    config = tmp_path / 'bevdet_ema.py'
+    config.write_text(
+        f"_base_ = ['{dq.DETECTORS['bevdet']}']\n"
+        "custom_hooks = [dict(type='EMAHook', ema_type='ExponentialMovingAverage',\n"
+        "                     momentum=0.5, update_buffers=True, priority=49),\n"
+        "                dict(type='_RecordTestWeights', priority='LOWEST')]\n")
+    work = tmp_path / 'ema'
+    dq.main(['--data-root', str(tiny_nuscenes_root), '--work-dir', str(work), '--epochs', '1',
+             '--detectors', 'bevdet', '--config', str(config)])
+    ckpt = torch.load(work / 'bevdet' / 'epoch_1.pth', map_location='cpu')
+    averaged, raw = ckpt['state_dict'], ckpt['ema_state_dict']
+    weights = [k for k, v in averaged.items() if v.is_floating_point() and 'weight' in k]
+    assert weights and set(weights) <= set(seen)
+    for k in weights:
+        assert torch.equal(seen[k], averaged[k]), k
+    # two iterations at momentum 0.5: the average differs from the last weights
+    assert any(not torch.equal(seen[k], raw['module.' + k]) for k in weights)
