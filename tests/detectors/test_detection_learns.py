@@ -3,17 +3,24 @@ finds the batch's vehicles again, centres within one BEV cell and headings withi
 
 The batch is one keyframe of the tiny synthetic set. Every step draws a new augmentation of it
 (the config's training pipeline: image resize/crop/rotation/flips, BEV rotation and scale), so
-the model must learn the objects and not one picture of them. The check decodes the model's
-boxes on four new draws of the same augmentation (the boxes come back in the sample's original
-frame, ``boxes_to_original_frame``) and compares them with the original boxes of the vehicles
-within 30 m: a vehicle is found when the best prediction of its class within one cell of its
-centre has its heading within 0.3 rad.
+the model must learn the objects and not one picture of them. Every CHECK_EVERY steps from
+FIRST_CHECK on, the check decodes the model's boxes on four new draws of the same augmentation
+(the boxes come back in the sample's original frame, ``boxes_to_original_frame``) and compares
+them with the original boxes of the vehicles within 30 m: a vehicle is found when the best
+prediction of its class within one cell of its centre has its heading within 0.3 rad. The test
+passes at the first check where 0.75 of them are found and the loss is below half its start,
+and fails when no check within the detector's step bound gets there.
 
-Calibration on this project's 2-core Xeon (docs/benchmarks/detection_quickstart.md, slightly
-fewer steps than here): the BEVDet detector finds 0.93 of them, the BEVFormer-style head 0.93,
-the sparse query head 1.0. With the BEV flips the quickstart configs had before (x and y,
-p 0.5 each) they find 0.21, 0.11 and 0.07: they centre most vehicles but head them wrongly (a
-mirrored BEV reverses the traffic direction their headings are read from).
+Why checks along the way and not one at the end: with a constant learning rate the found
+fraction of a memorising detector swings between checks (the BEVDet one: 0.89, 0.82, 0.75,
+0.64, 0.93 at 500-900 steps), so a single check at a fixed step sits near the threshold on
+some CPUs; stopping at the first pass also halves the test's time. The step bounds are where
+the broken code still fails: with the BEV flips the quickstart configs had before (x and y,
+p 0.5 each), which head vehicles wrongly (a mirrored BEV reverses the traffic direction their
+headings are read from), the best check within the bound finds 0.43, 0.14 and 0.25 of them;
+given more steps the BEVDet one memorises even the flipped frames (0.82 at 1,200). Measured
+on this project's 2-core AMD EPYC (docs/benchmarks/detection_quickstart.md, section 3): the
+first pass at 500, 700 and 600 steps.
 """
 from __future__ import annotations
 
@@ -26,12 +33,14 @@ import torch
 
 REPO = Path(__file__).resolve().parents[2]
 QUICKSTART = REPO / 'configs' / 'quickstart'
-# detector -> (config, training steps, learning rate x the config's, lowest score counted)
+# detector -> (config, most training steps, lowest score counted)
 DETECTORS = {
-    'bevdet_centerhead': (QUICKSTART / 'bevdet_quickstart_cpu.py', 900, 1.0, 0.2),
-    'bevformer_query_head': (QUICKSTART / 'bevformer_quickstart_cpu.py', 2200, 1.0, 0.1),
-    'official_sparse_query_head': (QUICKSTART / 'official_quickstart_cpu.py', 1100, 1.0, 0.1),
+    'bevdet_centerhead': (QUICKSTART / 'bevdet_quickstart_cpu.py', 900, 0.2),
+    'bevformer_query_head': (QUICKSTART / 'bevformer_quickstart_cpu.py', 1500, 0.1),
+    'official_sparse_query_head': (QUICKSTART / 'official_quickstart_cpu.py', 1100, 0.1),
 }
+FIRST_CHECK = 300
+CHECK_EVERY = 100
 VEHICLES = ('car', 'truck', 'bus', 'trailer', 'construction_vehicle')
 FRAMES = (0, )
 EVAL_DRAWS = 4
@@ -56,10 +65,11 @@ def _batch(model, dataset, training: bool):
                                    training=training)
 
 
-def train_on_batch(cfg, steps: int, lr_mult: float = 1.0, seed: int = 0):
-    """The config's model trained for ``steps`` steps on new augmentation draws of FRAMES,
-    with the config's optimiser at ``lr_mult`` times its learning rate (constant after a short
-    warm-up)."""
+def train_on_batch(cfg, max_steps: int, seed: int = 0):
+    """Train the config's model with its optimiser (its learning rate, constant after a short
+    warm-up) on new augmentation draws of FRAMES; every CHECK_EVERY steps from FIRST_CHECK on
+    yield ``(step, model, dataset, loss_ratio)``, the loss of the last 20 steps over that of
+    the first 10. The model is in train mode when the loop resumes."""
     from mmdet3d.registry import DATASETS, MODELS
     from mmengine.optim import build_optim_wrapper
 
@@ -68,21 +78,20 @@ def train_on_batch(cfg, steps: int, lr_mult: float = 1.0, seed: int = 0):
     model = MODELS.build(cfg.model)
     model.init_weights()
     dataset = DATASETS.build(cfg.train_dataloader.dataset)
-    cfg.optim_wrapper.optimizer.lr *= lr_mult
     optim = build_optim_wrapper(model, cfg.optim_wrapper)
     base = [g['lr'] for g in optim.param_groups]
     warmup = 20
-    model.train()
     history = []
-    for step in range(steps):
+    for step in range(1, max_steps + 1):
+        model.train()
         for g, lr in zip(optim.param_groups, base):
-            g['lr'] = lr * min(1.0, (step + 1) / warmup)
+            g['lr'] = lr * min(1.0, step / warmup)
         losses = model(**_batch(model, dataset, training=True), mode='loss')
         loss = sum(v for k, v in losses.items() if 'loss' in k)
         optim.update_params(loss)
         history.append(float(loss.detach()))
-    first, last = float(np.mean(history[:10])), float(np.mean(history[-20:]))
-    return model, dataset, first, last
+        if step >= FIRST_CHECK and step % CHECK_EVERY == 0:
+            yield step, model, dataset, float(np.mean(history[-20:]) / np.mean(history[:10]))
 
 
 def found_vehicles(model, dataset, classes, cell: float, min_score: float,
@@ -131,12 +140,16 @@ def found_vehicles(model, dataset, classes, cell: float, min_score: float,
 
 @pytest.mark.parametrize('name', list(DETECTORS))
 def test_detector_memorises_its_augmented_training_batch(tiny_nuscenes_root, name):
-    path, steps, lr_mult, min_score = DETECTORS[name]
+    path, max_steps, min_score = DETECTORS[name]
     cfg = _cfg(path, tiny_nuscenes_root)
     pipeline = [t['type'] for t in cfg.train_dataloader.dataset.pipeline]
     assert 'GaussianLSSBEVAug' in pipeline and 'GaussianLSSImageAug' in pipeline
-    model, dataset, first, last = train_on_batch(cfg, steps, lr_mult)
-    assert last < 0.5 * first, f'{name}: the loss fell only from {first:.3f} to {last:.3f}'
-    res = found_vehicles(model, dataset, list(cfg.class_names), float(cfg.voxel_size[0]),
-                         min_score)
-    assert res['found'] >= MIN_FOUND, f'{name}: {res}'
+    checks = []
+    for step, model, dataset, loss_ratio in train_on_batch(cfg, max_steps):
+        res = found_vehicles(model, dataset, list(cfg.class_names), float(cfg.voxel_size[0]),
+                             min_score)
+        checks.append(dict(step=step, loss_ratio=round(loss_ratio, 3), **res))
+        if res['found'] >= MIN_FOUND and loss_ratio < 0.5:
+            return
+    pytest.fail(f'{name}: no check within {max_steps} steps found {MIN_FOUND} of the vehicles '
+                f'with a loss below half its start: {checks}')
