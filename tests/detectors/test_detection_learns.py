@@ -8,19 +8,21 @@ FIRST_CHECK on, the check decodes the model's boxes on four new draws of the sam
 (the boxes come back in the sample's original frame, ``boxes_to_original_frame``) and compares
 them with the original boxes of the vehicles within 30 m: a vehicle is found when the best
 prediction of its class within one cell of its centre has its heading within 0.3 rad. The test
-passes at the first check where 0.75 of them are found and the loss is below half its start,
-and fails when no check within the detector's step bound gets there.
+passes at the second of two consecutive checks where 0.75 of them are found and the loss is
+below half its start, and fails when no two checks within the detector's step bound get there.
 
 Why checks along the way and not one at the end: with a constant learning rate the found
 fraction of a memorising detector swings between checks (the BEVDet one: 0.89, 0.82, 0.75,
 0.64, 0.93 at 500-900 steps), so a single check at a fixed step sits near the threshold on
-some CPUs; stopping at the first pass also halves the test's time. The step bounds are where
-the broken code still fails: with the BEV flips the quickstart configs had before (x and y,
-p 0.5 each), which head vehicles wrongly (a mirrored BEV reverses the traffic direction their
-headings are read from), the best check within the bound finds 0.43, 0.14 and 0.25 of them;
-given more steps the BEVDet one memorises even the flipped frames (0.82 at 1,200). Measured
-on this project's 2-core AMD EPYC (docs/benchmarks/detection_quickstart.md, section 3): the
-first pass at 500, 700 and 600 steps.
+some CPUs. Two consecutive passes: a detector that has memorised the batch holds it, while
+one that is still far from it can touch the threshold once. Stopping there also halves the
+test's time. The step bounds are where the broken code still fails: with the BEV flips the
+quickstart configs had before (x and y, p 0.5 each), which head vehicles wrongly (a mirrored
+BEV reverses the traffic direction their headings are read from), the best checks within the
+bounds found 0.60, 0.14 and 0.28 of them, never two in a row above 0.75; given more steps the
+BEVDet one memorises even the flipped frames (0.82 at 1,200). Measured on this project's
+2-core AMD EPYC (docs/benchmarks/detection_quickstart.md, section 3): the tests pass at 700,
+800 and 800 steps.
 """
 from __future__ import annotations
 
@@ -144,12 +146,14 @@ def test_detector_memorises_its_augmented_training_batch(tiny_nuscenes_root, nam
     cfg = _cfg(path, tiny_nuscenes_root)
     pipeline = [t['type'] for t in cfg.train_dataloader.dataset.pipeline]
     assert 'GaussianLSSBEVAug' in pipeline and 'GaussianLSSImageAug' in pipeline
-    checks = []
+    checks, passed_before = [], False
     for step, model, dataset, loss_ratio in train_on_batch(cfg, max_steps):
         res = found_vehicles(model, dataset, list(cfg.class_names), float(cfg.voxel_size[0]),
                              min_score)
         checks.append(dict(step=step, loss_ratio=round(loss_ratio, 3), **res))
-        if res['found'] >= MIN_FOUND and loss_ratio < 0.5:
+        passed = res['found'] >= MIN_FOUND and loss_ratio < 0.5
+        if passed and passed_before:
             return
-    pytest.fail(f'{name}: no check within {max_steps} steps found {MIN_FOUND} of the vehicles '
-                f'with a loss below half its start: {checks}')
+        passed_before = passed
+    pytest.fail(f'{name}: no two consecutive checks within {max_steps} steps found {MIN_FOUND} '
+                f'of the vehicles with a loss below half its start: {checks}')
