@@ -27,7 +27,10 @@ recorded so a reader of the graph (or another runtime) needs no other source:
 ``min_transmittance`` = 1e-4 (alpha blending stops before T would drop below it),
 ``footprint_sigmas`` = 3 (per-Gaussian radius ``ceil(3 sqrt(lambda_max))`` pixels). The kernels
 fix these values (``ops/csrc/rasterize_bev_gaussians_constants.h``); the runtime kernel rejects
-a node whose attributes differ.
+a node whose attributes differ. With the ``batch_size`` input the node also carries
+``tensorrt_plugin_shape_input_indices = [5]`` (:data:`TRT_SHAPE_INPUTS`): TensorRT's ONNX parser
+then hands that input to the TensorRT plugin (``ops/csrc/tensorrt/``) as a shape input, whose
+value the plugin's output shape needs at build time; other runtimes ignore it.
 
 **How the node gets there.** Two routes emit the same node:
 
@@ -63,7 +66,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ['DOMAIN', 'OP_TYPE', 'DOMAIN_VERSION', 'ATTRIBUTES', 'THRESHOLDS', 'ORT_BUILD_HINT',
+__all__ = ['DOMAIN', 'OP_TYPE', 'DOMAIN_VERSION', 'ATTRIBUTES', 'THRESHOLDS', 'TRT_SHAPE_INPUTS',
+           'ORT_BUILD_HINT',
            'register_symbolic', 'RasterizeExport', 'export_forward', 'custom_ops_library',
            'has_custom_ops_library', 'session_options', 'uses_custom_ops', 'create_session',
            'lower_to_standard_ops']
@@ -76,6 +80,8 @@ DOMAIN_VERSION = 1
 THRESHOLDS = {'min_alpha': 1.0 / 255.0, 'max_alpha': 0.99, 'min_transmittance': 1e-4,
               'footprint_sigmas': 3.0}
 ATTRIBUTES = ('channels', 'batch_size', 'height', 'width', 'blend') + tuple(THRESHOLDS)
+#: with the batch_size input: [5], for TensorRT's ONNX parser (ops/csrc/tensorrt/)
+TRT_SHAPE_INPUTS = 'tensorrt_plugin_shape_input_indices'
 ORT_BUILD_HINT = (
     "fetch ONNX Runtime's C API header first "
     '(`python tools/deployment/fetch_onnxruntime_headers.py`, which tools/bootstrap.sh runs), '
@@ -106,9 +112,14 @@ def _emit(g, means, covs, features, opacities, batch_ids, batch_value, batch_siz
         batch_value = g.op('Reshape', batch_value,
                            g.op('Constant', value_t=torch.tensor([], dtype=torch.int64)))
         inputs.append(batch_value)
+    extra = {}
+    if batch_value is not None:
+        # TensorRT's ONNX parser hands the inputs listed here to the plugin as shape inputs:
+        # the plugin's output shape (B, C, H, W) needs B's value at build time
+        extra[f'{TRT_SHAPE_INPUTS}_i'] = [len(inputs) - 1]
     out = g.op(f'{DOMAIN}::{OP_TYPE}', *inputs, channels_i=int(channels),
                batch_size_i=int(batch_size), height_i=int(height), width_i=int(width),
-               blend_s=blend, **{f'{k}_f': v for k, v in THRESHOLDS.items()})
+               blend_s=blend, **{f'{k}_f': v for k, v in THRESHOLDS.items()}, **extra)
     shape = [None if batch_value is not None else int(batch_size), int(channels), int(height),
              int(width)]
     out.setType(features.type().with_sizes(shape))

@@ -83,6 +83,8 @@ def test_the_node_its_attributes_and_dynamic_axes(exported):
     for key, value in THRESHOLDS.items():
         assert attrs[key] == pytest.approx(value, rel=1e-6)
     assert len(node.input) == 6  # the traced batch size is the sixth input: dynamic batch
+    # which TensorRT's ONNX parser hands to the TensorRT plugin as a shape input
+    assert attrs['tensorrt_plugin_shape_input_indices'] == [5]
     assert len(node.output) == 1  # the BEV image only
     assert {(o.domain, o.version) for o in model.opset_import} >= {(DOMAIN, 1), ('', 17)}
     dims = {i.name: [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim]
@@ -185,6 +187,8 @@ def test_symbolic_of_the_torch_op_itself(tmp_path):
     onnx.checker.check_model(model)
     node = [n for n in model.graph.node if n.domain == 'gaussian_lss'][0]
     assert len(node.input) == 5
+    # a static batch: no shape input for TensorRT either
+    assert 'tensorrt_plugin_shape_input_indices' not in {a.name for a in node.attribute}
     sess = ort.InferenceSession(str(path), session_options(1), providers=['CPUExecutionProvider'])
     other = gaussians(80, 3, 10.0, grid=(H, W), seed=5)  # another N
     out = sess.run(None, {k: v.numpy() for k, v in zip(NAMES[:5], other[:5])})[0]

@@ -44,6 +44,7 @@ NEEDS = {
     'network': 'internet access',
     'root': 'root rights on the machine',
     'mmdetection3d': "a checkout of upstream mmdetection3d (projects/BEVFusion)",
+    'tensorrt': 'TensorRT, installed from NVIDIA (its libraries; the headers are fetched)',
     'slurm': 'a Slurm cluster',
     'cpu-hours': 'hours of CPU time (a grid of full trainings; the same tool runs on a small '
                  'grid in the suite)',

@@ -6,6 +6,9 @@
   registering ``torch.ops.gaussian_lss_emulated.*`` (CPU tensors), and loads it.
 - :func:`build_tsan_driver` compiles the same sources and ``tsan_driver.cpp`` (no torch) with
   ``-fsanitize=thread`` into an executable: the race check.
+- :func:`build_tensorrt_harness` compiles them with the TensorRT plugin (``ops/csrc/tensorrt/``)
+  and ``tests/deployment/tensorrt_plugin_harness.cpp`` against TensorRT's headers: the
+  plugin's test (``tests/deployment/test_tensorrt_plugin.py``).
 
 The production sources know nothing of the emulation: no macro of this build is tested there.
 Both cache their output under ``build/cuda_emulation/`` (git-ignored); ninja / the stamp file
@@ -71,21 +74,22 @@ def _sources_digest(paths) -> str:
     return h.hexdigest()
 
 
-def build_tsan_driver() -> Path:
-    """Builds (when stale) the ThreadSanitizer driver; returns the executable's path."""
+def _build_executable(name: str, driver_sources: list[Path], flags: list[str],
+                      link_flags: list[str], extra_headers: list[Path] = ()) -> Path:
+    """Builds (when stale) ``build/cuda_emulation/<name>/<name>``: the driver sources, the
+    emulated runtime and the three kernel sources, no torch."""
     cxx = compiler()
     if cxx is None:
         raise RuntimeError('no C++ compiler found (set CXX)')
-    out_dir = BUILD / 'tsan'
+    out_dir = BUILD / name
     out_dir.mkdir(parents=True, exist_ok=True)
-    exe = out_dir / 'tsan_driver'
+    exe = out_dir / name
     stamp = out_dir / 'stamp'
-    headers = list(CSRC.glob('*.h')) + list(CSRC.glob('cuda/*.cuh')) + \
-        list(CSRC.glob('cuda/*.cu')) + list(CSRC.glob('cuda/*.h')) + \
-        list(EMULATION.glob('*.h')) + list(SHIMS.rglob('*.h')) + list(SHIMS.rglob('*.cuh'))
-    sources = [EMULATION / 'tsan_driver.cpp', RUNTIME_SOURCE] + KERNEL_SOURCES
-    flags = COMMON_FLAGS + ['-O1', '-g1', '-fsanitize=thread']
-    digest = _sources_digest(headers + sources) + ' '.join([cxx] + flags)
+    headers = list(CSRC.rglob('*.h')) + list(CSRC.glob('cuda/*.cuh')) + \
+        list(CSRC.glob('cuda/*.cu')) + list(EMULATION.glob('*.h')) + \
+        list(SHIMS.rglob('*.h')) + list(SHIMS.rglob('*.cuh')) + list(extra_headers)
+    sources = list(driver_sources) + [RUNTIME_SOURCE] + KERNEL_SOURCES
+    digest = _sources_digest(headers + sources) + ' '.join([cxx] + flags + link_flags)
     if exe.is_file() and stamp.is_file() and stamp.read_text() == digest:
         return exe
 
@@ -98,13 +102,31 @@ def build_tsan_driver() -> Path:
     try:
         with ThreadPoolExecutor(max_workers=2) as pool:
             objects = list(pool.map(compile_one, sources))
-        subprocess.run([cxx, '-fsanitize=thread', *map(str, objects), '-o', str(exe)],
+        subprocess.run([cxx, *link_flags, *map(str, objects), '-o', str(exe), '-lpthread'],
                        check=True, capture_output=True, text=True)
     except subprocess.CalledProcessError as exc:
-        raise RuntimeError(f'building the TSan driver failed: {" ".join(exc.cmd)}\n'
+        raise RuntimeError(f'building {name} failed: {" ".join(exc.cmd)}\n'
                            f'{exc.stdout}{exc.stderr}') from exc
     stamp.write_text(digest)
     return exe
+
+
+def build_tsan_driver() -> Path:
+    """Builds (when stale) the ThreadSanitizer driver; returns the executable's path."""
+    return _build_executable('tsan_driver', [EMULATION / 'tsan_driver.cpp'],
+                             COMMON_FLAGS + ['-O1', '-g1', '-fsanitize=thread'],
+                             ['-fsanitize=thread'])
+
+
+def build_tensorrt_harness(tensorrt_include: Path) -> Path:
+    """Builds (when stale) tests/deployment/tensorrt_plugin_harness.cpp with the TensorRT
+    plugin (ops/csrc/tensorrt/*.cpp) against TensorRT's headers in ``tensorrt_include``."""
+    include = Path(tensorrt_include)
+    harness = REPO / 'tests' / 'deployment' / 'tensorrt_plugin_harness.cpp'
+    plugin = sorted((CSRC / 'tensorrt').glob('*.cpp'))
+    return _build_executable('tensorrt_plugin_harness', [harness, *plugin],
+                             COMMON_FLAGS + ['-O1', '-isystem', str(include)], [],
+                             sorted(include.glob('*.h')))
 
 
 def run_tsan_driver(mode: str, timeout: float = 300) -> subprocess.CompletedProcess:

@@ -8,9 +8,14 @@
 # turned into errors. The kernels include no torch/ATen header, so no CUDA build of torch is
 # needed. Finally the torch binding gets a `g++ -fsyntax-only` check against torch's headers
 # (with a CUDA build of torch, as pinned: compiled, linked with the kernels and loaded, which
-# checks the registration), skipped when torch is not importable. A run whose inputs equal
-# those of the last successful one returns at once. Exits non-zero, naming each file and
-# architecture that failed.
+# checks the registration), skipped when torch is not importable. Then the TensorRT plugin
+# (ops/csrc/tensorrt/): TensorRT's headers are fetched from crates.io
+# (tools/deployment/fetch_tensorrt_headers.py), the plugin is compiled against them and the CUDA
+# headers with warnings as errors, linked with the sm_<first arch> kernel objects into its
+# library (tools/deployment/build_tensorrt_plugin.sh, -Wl,--no-undefined) and loaded, and its
+# entry point must hand out the one creator. A run whose inputs equal those of the last
+# successful one returns at once. Exits non-zero, naming each file and architecture that
+# failed.
 #
 # Environment:
 #   NVCC_PREFIX       install folder (default <repo>/.cache/nvcc)
@@ -83,7 +88,8 @@ SCHEMA="$ROOT/ops/csrc/rasterize_bev_gaussians.cpp"
 # Nothing to do when the sources, this script and the settings are those of the last run that
 # passed (FORCE_RECOMPILE=1 checks anyway).
 STAMP="$PREFIX.stamp"
-stamp="$(cat "$0" "$ROOT"/ops/csrc/cuda/*.* "$ROOT"/ops/csrc/*.h "$SCHEMA" 2>/dev/null | sha256sum |
+stamp="$(cat "$0" "$ROOT"/ops/csrc/cuda/*.* "$ROOT"/ops/csrc/*.h "$SCHEMA" \
+  "$ROOT"/ops/csrc/tensorrt/* "$ROOT"/tools/deployment/build_tensorrt_plugin.sh 2>/dev/null | sha256sum |
   cut -d' ' -f1) $ARCHS $EXTRA_FLAGS ${SKIP_BINDING_CHECK:-0} $NVCC_VERSION"
 if [[ "${FORCE_RECOMPILE:-0}" != 1 && -f "$STAMP" && "$(cat "$STAMP")" == "$stamp" ]]; then
   echo "compile_cuda_kernels: up to date (nothing changed since the last successful check)"
@@ -178,6 +184,28 @@ for op in ("forward", "backward"):
     fi
   else
     echo "compile_cuda_kernels: torch not importable with $tpy: binding check skipped"
+  fi
+fi
+
+# The TensorRT plugin: compiled, linked with the kernels, loaded, its creator handed out.
+first_arch="${ARCHS%% *}"
+if [[ ${#failed[@]} -eq 0 ]]; then
+  ppy="${PYTHON:-$ROOT/.venv/bin/python}"
+  [[ -x "$ppy" ]] || ppy="$(command -v python3)"
+  TRT_LIB="$TMP/libgaussianlss_trt.so"
+  if NVCC="$NVCC" STRICT=1 PATH="$(dirname "$ppy"):$PATH" \
+     KERNEL_OBJECTS="$(echo "$TMP"/*.sm_"$first_arch".o)" \
+     bash "$ROOT/tools/deployment/build_tensorrt_plugin.sh" "$TRT_LIB" &&
+     "$ppy" -c 'import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1])
+n = ctypes.c_int32(0)
+lib.getCreators.restype = ctypes.c_void_p
+assert lib.getCreators(ctypes.byref(n)) and n.value == 1, n.value
+lib.setLoggerFinder(None)' "$TRT_LIB"; then
+    echo "compile_cuda_kernels: ok  ops/csrc/tensorrt  (TensorRT plugin compiled, linked with" \
+      "the sm_$first_arch kernels, loaded; one creator)"
+  else
+    failed+=("ops/csrc/tensorrt (TensorRT plugin: compile / link / load)")
   fi
 fi
 

@@ -72,6 +72,9 @@ enum cudaMemcpyKind : int {
 };
 struct CUstream_st;
 using cudaStream_t = CUstream_st*;
+// Only named by TensorRT's headers (the TensorRT plugin's test build); never created here.
+struct CUevent_st;
+using cudaEvent_t = CUevent_st*;
 
 // Host memory is device memory here, and every stream operation runs when it is queued (the
 // emulated device has one in-order queue that is always drained): async copies and sets are
