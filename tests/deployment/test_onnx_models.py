@@ -100,6 +100,29 @@ def test_sum_blend_segmentor_standard_lowering_matches_eager(tiny_nuscenes_root,
         assert max(diffs.values()) < TOL, (bs, diffs)
 
 
+def test_float32_export_has_no_float64_and_matches_eager(seg, tmp_path):
+    """--float32 (for TensorRT, which has no float64 tensors): float32 matrix inputs, no
+    float64 tensor, cast or constant left in the graph, and the logits within TOL of eager
+    (which keeps its float64 geometry) at batches 2 and 1."""
+    import onnx
+
+    from projects.GaussianLSS.gaussianlss_tools.deployment import (export_onnx, has_float64,
+                                                                   read_metadata)
+    cfg, model, path64 = seg
+    inputs, _ = _inputs(model, cfg, 2)
+    assert has_float64(onnx.load(str(path64)))  # the default export: float64 geometry
+    path = export_onnx(model, inputs, tmp_path / 'f32.onnx', float32=True)
+    proto = onnx.load(str(path))
+    assert not has_float64(proto) and read_metadata(proto)['float32'] is True
+    types = {i.name: i.type.tensor_type.elem_type for i in proto.graph.input}
+    assert types['lidar2img'] == onnx.TensorProto.FLOAT
+    assert 'Cast' in {n.op_type for n in proto.graph.node}  # the casts stayed, to float
+    for bs in (2, 1):
+        one, _ = _inputs(model, cfg, bs)
+        diffs = _max_diffs(model, path, one)
+        assert max(diffs.values()) < TOL, (bs, diffs)
+
+
 def test_standard_splat_of_an_alpha_model_is_a_clear_error(seg, tmp_path):
     from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx
     cfg, model, _ = seg

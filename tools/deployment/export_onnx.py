@@ -38,6 +38,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument('--batch-size', type=int, default=1, help='batch of the traced example')
     p.add_argument('--static-batch', action='store_true',
                    help='fix the batch axis at --batch-size (default: dynamic)')
+    p.add_argument('--float32', action='store_true',
+                   help='no float64 in the graph: float32 camera matrices and geometry (for '
+                        'TensorRT, which has no float64 tensors)')
     p.add_argument('--data-root', default=None, help="replace the datasets' data_root")
     p.add_argument('--no-verify', action='store_true',
                    help='skip the ONNX Runtime vs PyTorch comparison on the example')
@@ -65,7 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
     with torch.no_grad():
         inputs, _ = inputs_from_batch(model, batch)
     path = export_onnx(model, inputs, args.out, splat=args.splat,
-                       dynamic_batch=not args.static_batch,
+                       dynamic_batch=not args.static_batch, float32=args.float32,
                        metadata=dict(config=str(args.config), checkpoint=str(args.checkpoint)))
     batch = f'fixed at {args.batch_size}' if args.static_batch else 'dynamic'
     print(f'export_onnx: wrote {path} ({path.stat().st_size / 2**20:.1f} MiB, splat '

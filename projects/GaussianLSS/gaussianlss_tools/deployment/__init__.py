@@ -5,9 +5,9 @@ Not imported by the plugin package (it needs ``onnx`` / ``onnxruntime`` only whe
 ``from projects.GaussianLSS.gaussianlss_tools.deployment import export_onnx``.
 """
 from .export import (INPUT_NAMES, DetectorExport, SegmentorExport, check_splat_mode,
-                     export_module, export_onnx, inputs_from_batch, inputs_from_data,
-                     model_kind, read_metadata)
+                     export_module, export_onnx, float64_to_float32, has_float64,
+                     inputs_from_batch, inputs_from_data, model_kind, read_metadata)
 
 __all__ = ['INPUT_NAMES', 'SegmentorExport', 'DetectorExport', 'export_module', 'export_onnx',
            'inputs_from_batch', 'inputs_from_data', 'model_kind', 'read_metadata',
-           'check_splat_mode']
+           'check_splat_mode', 'float64_to_float32', 'has_float64']

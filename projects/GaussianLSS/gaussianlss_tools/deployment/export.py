@@ -32,6 +32,7 @@ import json
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -39,7 +40,8 @@ from projects.GaussianLSS.gaussianlss.structures import CameraInputs
 
 __all__ = ['INPUT_NAMES', 'OPSET', 'SegmentorExport', 'DetectorExport', 'export_module',
            'model_kind', 'inputs_from_batch', 'inputs_from_data', 'export_onnx',
-           'small_inverse_symbolics', 'read_metadata', 'check_splat_mode']
+           'small_inverse_symbolics', 'read_metadata', 'check_splat_mode', 'float64_to_float32',
+           'has_float64']
 
 INPUT_NAMES = ('imgs', 'lidar2img', 'img_aug_matrix', 'lidar_aug_matrix')
 #: ONNX opset of the exports (ScatterElements with reduction='add' needs 16)
@@ -278,9 +280,77 @@ def small_inverse_symbolics(opset: int = OPSET) -> Iterator[None]:
 
 # ------------------------------------------------------------------------------- export
 
+def float64_to_float32(proto):
+    """``proto`` (an ``onnx.ModelProto``) with every float64 tensor made float32, in place:
+    graph inputs, outputs and value infos, initializers, tensor attributes (``Constant``,
+    ``ConstantOfShape``), the ``to`` / ``dtype`` of ``Cast`` and friends, and subgraphs.
+
+    TensorRT has no float64 tensors, and the exported geometry runs in float64 (the view
+    transformers combine the camera matrices in double); after this pass it runs in float32
+    and the matrices are float32 inputs. Returns ``proto``."""
+    from onnx import AttributeProto, TensorProto, numpy_helper
+
+    dbl, flt = TensorProto.DOUBLE, TensorProto.FLOAT
+
+    def tensor(t):
+        if t.data_type == dbl:
+            t.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(t).astype(np.float32),
+                                               t.name))
+
+    def graph(g):
+        for vi in [*g.input, *g.output, *g.value_info]:
+            if vi.type.tensor_type.elem_type == dbl:
+                vi.type.tensor_type.elem_type = flt
+        for t in g.initializer:
+            tensor(t)
+        for node in g.node:
+            for a in node.attribute:
+                if a.type == AttributeProto.TENSOR:
+                    tensor(a.t)
+                elif a.type == AttributeProto.GRAPH:
+                    graph(a.g)
+                elif a.type == AttributeProto.GRAPHS:
+                    for sub in a.graphs:
+                        graph(sub)
+                elif a.type == AttributeProto.INT and a.name in ('to', 'dtype') and a.i == dbl:
+                    a.i = flt
+
+    graph(proto.graph)
+    return proto
+
+
+def has_float64(proto) -> bool:
+    """Whether any tensor of the graph (inputs, outputs, value infos, initializers, tensor
+    attributes, casts; subgraphs included) is float64."""
+    from onnx import AttributeProto, TensorProto
+
+    dbl = TensorProto.DOUBLE
+
+    def graph(g):
+        if any(vi.type.tensor_type.elem_type == dbl for vi in [*g.input, *g.output,
+                                                               *g.value_info]):
+            return True
+        if any(t.data_type == dbl for t in g.initializer):
+            return True
+        for node in g.node:
+            for a in node.attribute:
+                if (a.type == AttributeProto.TENSOR and a.t.data_type == dbl) or (
+                        a.type == AttributeProto.INT and a.name in ('to', 'dtype')
+                        and a.i == dbl):
+                    return True
+                if a.type == AttributeProto.GRAPH and graph(a.g):
+                    return True
+                if a.type == AttributeProto.GRAPHS and any(graph(sub) for sub in a.graphs):
+                    return True
+        return False
+
+    return graph(proto.graph)
+
+
 def export_onnx(model: nn.Module, inputs: Sequence[Tensor], path: str | Path,
                 splat: str = 'custom', dynamic_batch: bool = True,
-                metadata: dict[str, Any] | None = None, check: bool = True) -> Path:
+                metadata: dict[str, Any] | None = None, check: bool = True,
+                float32: bool = False) -> Path:
     """Export ``model`` (a built segmentor or BEVDet detector) to ``path``.
 
     Args:
@@ -294,6 +364,10 @@ def export_onnx(model: nn.Module, inputs: Sequence[Tensor], path: str | Path,
         dynamic_batch: batch axis dynamic (else fixed at the example's).
         metadata: extra entries for the file's ``gaussianlss`` metadata (JSON).
         check: run ``onnx.checker.check_model`` on the result.
+        float32: no float64 anywhere (:func:`float64_to_float32`): the camera matrices are
+            float32 inputs and the geometry runs in float32, for runtimes without float64
+            (TensorRT). PyTorch eager keeps float64, so the outputs differ from it by more
+            than rounding (docs/deployment.md).
 
     Returns:
         The path. The file's metadata (``metadata_props['gaussianlss']``, :func:`read_metadata`)
@@ -329,8 +403,10 @@ def export_onnx(model: nn.Module, inputs: Sequence[Tensor], path: str | Path,
     proto = onnx.load(str(path))
     if splat == 'standard':
         proto = ops_onnx.lower_to_standard_ops(proto)
+    if float32:
+        proto = float64_to_float32(proto)
     meta = dict(kind=kind, inputs=list(INPUT_NAMES), outputs=names, splat=splat,
-                dynamic_batch=bool(dynamic_batch), opset=OPSET,
+                dynamic_batch=bool(dynamic_batch), opset=OPSET, float32=bool(float32),
                 blend=getattr(model.view_transform, 'blend', None), **(metadata or {}))
     del proto.metadata_props[:]
     proto.metadata_props.add(key=METADATA_KEY, value=json.dumps(meta))

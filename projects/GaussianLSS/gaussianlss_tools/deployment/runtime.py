@@ -31,7 +31,14 @@ __all__ = ['uses_custom_ops', 'create_session', 'run_session', 'compare_with_eag
 
 def run_session(session, inputs: Sequence[Tensor]) -> list[np.ndarray]:
     """Run ``session`` on ``(imgs, lidar2img, img_aug_matrix, lidar_aug_matrix)``."""
-    feed = {name: t.detach().cpu().contiguous().numpy() for name, t in zip(INPUT_NAMES, inputs)}
+    # a float32 export (export_onnx(..., float32=True)) takes the matrices as float32
+    types = {i.name: i.type for i in session.get_inputs()}
+    feed = {}
+    for name, t in zip(INPUT_NAMES, inputs):
+        a = t.detach().cpu().contiguous().numpy()
+        if types.get(name) == 'tensor(float)' and a.dtype == np.float64:
+            a = a.astype(np.float32)
+        feed[name] = a
     return session.run(None, feed)
 
 
