@@ -79,3 +79,25 @@ def gaussians(n: int, batch: int, spread: float, channels: int = 4, grid=(20, 24
 
 def feed(args) -> dict:
     return {k: v.numpy() for k, v in zip(NAMES, args)}
+
+
+def check_pinned_fetch(tmp_path: Path, archive: bytes, suffix: str, prefix: str,
+                       names: tuple[str, str], good: bytes, bad: bytes, fetch, present) -> dict:
+    """A header fetch (``fetch(dest, pins)``, ``present(dest, pins)``) on a local archive
+    whose ``prefix + names[1]`` holds ``bad``: refused while its pin is ``good``'s sum,
+    taken once the pin is ``bad``'s. Returns the pins."""
+    import hashlib
+
+    (tmp_path / f'a{suffix}').write_bytes(archive)
+    pins = dict(url=(tmp_path / f'a{suffix}').as_uri(), prefix=prefix,
+                env='GLSS_TEST_NO_SUCH_VAR', cache_subdir='x',
+                files={n: hashlib.sha256(good).hexdigest() for n in names})
+    dest = tmp_path / 'include'
+    with pytest.raises(RuntimeError, match=f'{names[1]} .* refusing it'):
+        fetch(dest, pins)
+    assert not present(dest, pins)
+    pins['files'][names[1]] = hashlib.sha256(bad).hexdigest()
+    fetch(dest, pins)
+    assert present(dest, pins)
+    assert (dest / names[0]).read_bytes() == good and (dest / names[1]).read_bytes() == bad
+    return pins

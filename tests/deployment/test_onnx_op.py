@@ -2,7 +2,6 @@
 kernel) and the standard-operator lowering, against the torch op on the same Gaussians."""
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import zipfile
@@ -10,7 +9,8 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from onnx_test_utils import NAMES, export_splat, feed, gaussians, need_custom_ops, need_onnx
+from onnx_test_utils import (NAMES, check_pinned_fetch, export_splat, feed, gaussians,
+                             need_custom_ops, need_onnx)
 
 H, W = 20, 24
 
@@ -232,19 +232,9 @@ def test_header_fetch_checks_the_pinned_sums(tmp_path):
     with zipfile.ZipFile(buf, 'w') as zf:
         zf.writestr('mod@v1/onnxruntime_c_api.h', good)
         zf.writestr('mod@v1/onnxruntime_ep_c_api.h', bad)
-    (tmp_path / 'm.zip').write_bytes(buf.getvalue())
-    pins = dict(url=(tmp_path / 'm.zip').as_uri(), prefix='mod@v1/', ort_api_version=24,
-                env='GLSS_TEST_NO_SUCH_VAR', cache_subdir='x',
-                files={'onnxruntime_c_api.h': hashlib.sha256(good).hexdigest(),
-                       'onnxruntime_ep_c_api.h': hashlib.sha256(good).hexdigest()})
-    dest = tmp_path / 'include'
-    with pytest.raises(RuntimeError, match='onnxruntime_ep_c_api.h .* refusing it'):
-        fetch.fetch(dest, pins)
-    assert not fetch.present(dest, pins)
-    pins['files']['onnxruntime_ep_c_api.h'] = hashlib.sha256(bad).hexdigest()
-    fetch.fetch(dest, pins)
-    assert fetch.present(dest, pins)
-    assert (dest / 'onnxruntime_c_api.h').read_bytes() == good
+    pins = check_pinned_fetch(tmp_path, buf.getvalue(), '.zip', 'mod@v1/',
+                              ('onnxruntime_c_api.h', 'onnxruntime_ep_c_api.h'), good, bad,
+                              fetch.fetch, fetch.present)
     # the repository's pins: the header the library is built against declares API 24
     real = fetch.load_pins()
     assert real['ort_api_version'] == 24 and set(real['files']) == set(pins['files'])

@@ -17,7 +17,7 @@ import subprocess
 import numpy as np
 import pytest
 import torch
-from onnx_test_utils import gaussians
+from onnx_test_utils import check_pinned_fetch, gaussians
 
 from tests.ops import cuda_emulation_build
 from tools.deployment import fetch_tensorrt_headers, pinned_headers
@@ -136,21 +136,12 @@ def test_header_fetch_reads_a_crate_and_checks_the_pinned_sums(tmp_path):
             info = tarfile.TarInfo(f'crate-1.0/include/{name}')
             info.size = len(blob)
             tf.addfile(info, io.BytesIO(blob))
-    (tmp_path / 'c.crate').write_bytes(buf.getvalue())
-    pins = dict(url=(tmp_path / 'c.crate').as_uri(), prefix='crate-1.0/include/',
-                env='GLSS_TEST_NO_SUCH_VAR', cache_subdir='x',
-                files={'NvInferVersion.h': hashlib.sha256(good).hexdigest(),
-                       'NvInferRuntime.h': hashlib.sha256(good).hexdigest()})
-    dest = tmp_path / 'include'
-    with pytest.raises(RuntimeError, match='NvInferRuntime.h .* refusing it'):
-        pinned_headers.fetch(dest, pins)
-    assert not pinned_headers.present(dest, pins)
-    pins['files']['NvInferRuntime.h'] = hashlib.sha256(bad).hexdigest()
-    pinned_headers.fetch(dest, pins)
-    assert pinned_headers.present(dest, pins)
+    pins = check_pinned_fetch(tmp_path, buf.getvalue(), '.crate', 'crate-1.0/include/',
+                              ('NvInferVersion.h', 'NvInferRuntime.h'), good, bad,
+                              pinned_headers.fetch, pinned_headers.present)
     pins['files']['NvInferPlugin.h'] = hashlib.sha256(good).hexdigest()
     with pytest.raises(RuntimeError, match='has no crate-1.0/include/NvInferPlugin.h'):
-        pinned_headers.fetch(dest, pins)
+        pinned_headers.fetch(tmp_path / 'include', pins)
     real = fetch_tensorrt_headers.load_pins()
     assert real['url'].startswith('https://static.crates.io/crates/trtx-sys/')
     assert set(real['files']) == {
