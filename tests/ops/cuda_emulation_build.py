@@ -18,6 +18,7 @@ rebuild only what changed. From the repository root, the race check by hand:
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -83,6 +84,14 @@ def _build_executable(name: str, driver_sources: list[Path], flags: list[str],
         raise RuntimeError('no C++ compiler found (set CXX)')
     out_dir = BUILD / name
     out_dir.mkdir(parents=True, exist_ok=True)
+    # pytest-xdist workers may build the same executable at once: one builds, the others wait
+    with open(out_dir / 'lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _build_locked(name, out_dir, driver_sources, flags, link_flags, extra_headers,
+                             cxx)
+
+
+def _build_locked(name, out_dir, driver_sources, flags, link_flags, extra_headers, cxx):
     exe = out_dir / name
     stamp = out_dir / 'stamp'
     headers = list(CSRC.rglob('*.h')) + list(CSRC.glob('cuda/*.cuh')) + \
