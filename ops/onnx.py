@@ -107,13 +107,12 @@ def _emit(g, means, covs, features, opacities, batch_ids, batch_value, batch_siz
         raise ValueError(f"rasterize_bev_gaussians: blend must be 'alpha' or 'sum', got "
                          f'{blend!r}')
     inputs = [means, covs, features, opacities, batch_ids]
+    extra = {}
     if batch_value is not None:
         batch_value = g.op('Cast', batch_value, to_i=7)  # INT64
         batch_value = g.op('Reshape', batch_value,
                            g.op('Constant', value_t=torch.tensor([], dtype=torch.int64)))
         inputs.append(batch_value)
-    extra = {}
-    if batch_value is not None:
         # TensorRT's ONNX parser hands the inputs listed here to the plugin as shape inputs:
         # the plugin's output shape (B, C, H, W) needs B's value at build time
         extra[f'{TRT_SHAPE_INPUTS}_i'] = [len(inputs) - 1]

@@ -98,6 +98,7 @@ fi
 rm -f "$STAMP"
 
 TMP="$(mktemp -d)"
+first_arch="${ARCHS%% *}"  # the kernel objects the binding and the plugin link with
 trap 'rm -rf "$TMP"' EXIT
 
 # What torch.utils.cpp_extension adds to every nvcc call (COMMON_NVCC_FLAGS, -fPIC).
@@ -160,7 +161,6 @@ print("\n".join(c.include_paths()))' 2>/dev/null)"; then
       "-D_GLIBCXX_USE_CXX11_ABI=$tabi" "${sys_inc[@]}" -isystem "$CUDA_ROOT/include"
       -I"$ROOT/ops/csrc")
     rel="${BINDING#"$ROOT"/}"
-    first_arch="${ARCHS%% *}"
     if [[ -f "$tlib/libtorch_cuda.so" && -f "$tlib/libc10_cuda.so" && ${#failed[@]} -eq 0 ]]; then
       if "${cxx[@]}" -O0 -fPIC -c "$BINDING" -o "$TMP/binding.o" &&
          "${cxx[@]}" -O0 -fPIC -c "$SCHEMA" -o "$TMP/schema.o" &&
@@ -188,7 +188,6 @@ for op in ("forward", "backward"):
 fi
 
 # The TensorRT plugin: compiled, linked with the kernels, loaded, its creator handed out.
-first_arch="${ARCHS%% *}"
 if [[ ${#failed[@]} -eq 0 ]]; then
   ppy="${PYTHON:-$ROOT/.venv/bin/python}"
   [[ -x "$ppy" ]] || ppy="$(command -v python3)"

@@ -61,7 +61,6 @@ class RasterizePlugin final : public nvinfer1::IPluginV3,
                               public nvinfer1::IPluginV3OneRuntime {
  public:
   explicit RasterizePlugin(Attributes attrs);
-  const Attributes& attributes() const { return attrs_; }
 
   // IPluginV3
   nvinfer1::IPluginCapability* getCapabilityInterface(

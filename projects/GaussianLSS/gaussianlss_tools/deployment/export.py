@@ -280,71 +280,56 @@ def small_inverse_symbolics(opset: int = OPSET) -> Iterator[None]:
 
 # ------------------------------------------------------------------------------- export
 
+def _float64_sites(g) -> Iterator[tuple[str, Any]]:
+    """Every float64 of graph ``g`` and its subgraphs: ``('type', tensor_type)`` of inputs,
+    outputs and value infos, ``('tensor', TensorProto)`` of initializers and tensor attributes
+    (``Constant``, ``ConstantOfShape``), ``('dtype', AttributeProto)`` of ``to`` / ``dtype``
+    attributes (``Cast`` and friends)."""
+    from onnx import AttributeProto, TensorProto
+
+    dbl = TensorProto.DOUBLE
+    for vi in [*g.input, *g.output, *g.value_info]:
+        if vi.type.tensor_type.elem_type == dbl:
+            yield 'type', vi.type.tensor_type
+    for t in g.initializer:
+        if t.data_type == dbl:
+            yield 'tensor', t
+    for node in g.node:
+        for a in node.attribute:
+            if a.type == AttributeProto.TENSOR and a.t.data_type == dbl:
+                yield 'tensor', a.t
+            elif a.type == AttributeProto.INT and a.name in ('to', 'dtype') and a.i == dbl:
+                yield 'dtype', a
+            elif a.type == AttributeProto.GRAPH:
+                yield from _float64_sites(a.g)
+            elif a.type == AttributeProto.GRAPHS:
+                for sub in a.graphs:
+                    yield from _float64_sites(sub)
+
+
 def float64_to_float32(proto):
-    """``proto`` (an ``onnx.ModelProto``) with every float64 tensor made float32, in place:
-    graph inputs, outputs and value infos, initializers, tensor attributes (``Constant``,
-    ``ConstantOfShape``), the ``to`` / ``dtype`` of ``Cast`` and friends, and subgraphs.
+    """``proto`` (an ``onnx.ModelProto``) with every float64 of :func:`_float64_sites` made
+    float32, in place; returns ``proto``.
 
     TensorRT has no float64 tensors, and the exported geometry runs in float64 (the view
     transformers combine the camera matrices in double); after this pass it runs in float32
-    and the matrices are float32 inputs. Returns ``proto``."""
-    from onnx import AttributeProto, TensorProto, numpy_helper
+    and the matrices are float32 inputs."""
+    from onnx import TensorProto, numpy_helper
 
-    dbl, flt = TensorProto.DOUBLE, TensorProto.FLOAT
-
-    def tensor(t):
-        if t.data_type == dbl:
-            t.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(t).astype(np.float32),
-                                               t.name))
-
-    def graph(g):
-        for vi in [*g.input, *g.output, *g.value_info]:
-            if vi.type.tensor_type.elem_type == dbl:
-                vi.type.tensor_type.elem_type = flt
-        for t in g.initializer:
-            tensor(t)
-        for node in g.node:
-            for a in node.attribute:
-                if a.type == AttributeProto.TENSOR:
-                    tensor(a.t)
-                elif a.type == AttributeProto.GRAPH:
-                    graph(a.g)
-                elif a.type == AttributeProto.GRAPHS:
-                    for sub in a.graphs:
-                        graph(sub)
-                elif a.type == AttributeProto.INT and a.name in ('to', 'dtype') and a.i == dbl:
-                    a.i = flt
-
-    graph(proto.graph)
+    for kind, site in list(_float64_sites(proto.graph)):
+        if kind == 'type':
+            site.elem_type = TensorProto.FLOAT
+        elif kind == 'dtype':
+            site.i = TensorProto.FLOAT
+        else:
+            site.CopyFrom(numpy_helper.from_array(
+                numpy_helper.to_array(site).astype(np.float32), site.name))
     return proto
 
 
 def has_float64(proto) -> bool:
-    """Whether any tensor of the graph (inputs, outputs, value infos, initializers, tensor
-    attributes, casts; subgraphs included) is float64."""
-    from onnx import AttributeProto, TensorProto
-
-    dbl = TensorProto.DOUBLE
-
-    def graph(g):
-        if any(vi.type.tensor_type.elem_type == dbl for vi in [*g.input, *g.output,
-                                                               *g.value_info]):
-            return True
-        if any(t.data_type == dbl for t in g.initializer):
-            return True
-        for node in g.node:
-            for a in node.attribute:
-                if (a.type == AttributeProto.TENSOR and a.t.data_type == dbl) or (
-                        a.type == AttributeProto.INT and a.name in ('to', 'dtype')
-                        and a.i == dbl):
-                    return True
-                if a.type == AttributeProto.GRAPH and graph(a.g):
-                    return True
-                if a.type == AttributeProto.GRAPHS and any(graph(sub) for sub in a.graphs):
-                    return True
-        return False
-
-    return graph(proto.graph)
+    """Whether the graph (subgraphs included) has any float64 tensor, constant or cast."""
+    return next(_float64_sites(proto.graph), None) is not None
 
 
 def export_onnx(model: nn.Module, inputs: Sequence[Tensor], path: str | Path,
@@ -366,8 +351,8 @@ def export_onnx(model: nn.Module, inputs: Sequence[Tensor], path: str | Path,
         check: run ``onnx.checker.check_model`` on the result.
         float32: no float64 anywhere (:func:`float64_to_float32`): the camera matrices are
             float32 inputs and the geometry runs in float32, for runtimes without float64
-            (TensorRT). PyTorch eager keeps float64, so the outputs differ from it by more
-            than rounding (docs/deployment.md).
+            (TensorRT). PyTorch eager keeps float64; on the tiny set the outputs still
+            agree with it to about 2e-6, as the default export's do (docs/deployment.md).
 
     Returns:
         The path. The file's metadata (``metadata_props['gaussianlss']``, :func:`read_metadata`)
